@@ -1,0 +1,30 @@
+"""Paths to the repository's assets and loaders for the bundled spacecraft tasks."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from maniskill_recon.model.files import load_task
+from maniskill_recon.model.task import Task
+
+ASSETS_DIR = Path(os.environ.get("RECON_ASSETS", Path(__file__).resolve().parent.parent / "assets"))
+SPACECRAFT_DIR = ASSETS_DIR / "spacecraft"
+DEFAULT_TASK_FILE = SPACECRAFT_DIR / "default16.task.json"
+GENERALISATION_TASK_FILE = SPACECRAFT_DIR / "station16.task.json"
+
+
+def default_task() -> Task:
+    """The paper-like 16-module spacecraft: stowed launch block -> deployed operational layout."""
+    return load_task(DEFAULT_TASK_FILE)
+
+
+def generalisation_task() -> Task:
+    """The second, different 16-module structure (the paper's generalisation test)."""
+    return load_task(GENERALISATION_TASK_FILE)
+
+
+def bundled_task(name: str) -> Task:
+    """A bundled task by file stem, e.g. ``"default16"`` or ``"example-L4"``."""
+    path = SPACECRAFT_DIR / f"{name}.task.json"
+    return load_task(path)

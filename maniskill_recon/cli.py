@@ -1,0 +1,191 @@
+"""The ``recon`` command line.
+
+Exit codes: 0 success; 1 a plan that is illegal or does not reach the target (``check`` prints the
+first bad move); 2 bad input (one line on stderr, nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from maniskill_recon.model.errors import ReconError
+
+EXIT_OK, EXIT_BAD_PLAN, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, like every other bad input
+        self.exit(EXIT_BAD_INPUT, f"recon: error: {message}\n")
+
+
+def _positive(value: str) -> float:
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {value!r}") from None
+    if not x > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0: {value!r}")
+    return x
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from maniskill_recon.planners import PLANNERS
+
+    p = _Parser(
+        prog="recon", description="Self-reconfiguration of modular spacecraft: plan, check, benchmark."
+    )
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    sp = sub.add_parser("plan", help="plan a task (the plan JSON goes to stdout unless --out)")
+    sp.add_argument("task", help="recon-task/1 file")
+    sp.add_argument("--planner", default="best", choices=sorted(PLANNERS), help="planner (default: best)")
+    sp.add_argument("--out", help="write the recon-plan/1 file here (atomically)")
+    sp.add_argument("--time-limit", type=_positive, default=None, help="wall-clock limit in seconds")
+    sp.add_argument("--seed", type=int, default=0, help="seed for tie-breaking (default 0)")
+    sp.add_argument("--table", action="store_true", help="print the move table to stderr")
+
+    sc = sub.add_parser("check", help="check a plan against a task")
+    sc.add_argument("task")
+    sc.add_argument("plan")
+
+    sd = sub.add_parser("demo", help="plan the default 16-module spacecraft and print its table")
+    sd.add_argument("--planner", default="best", choices=sorted(PLANNERS))
+    sd.add_argument("--time-limit", type=_positive, default=None)
+
+    sb = sub.add_parser("bench", help="run benchmark suites and write leaderboard files")
+    sb.add_argument("suite", choices=["planning", "throughput"], help="which benchmark")
+    sb.add_argument("--out-dir", default="leaderboard", help="where the leaderboard files go")
+    sb.add_argument("--planners", default="greedy,astar,beam,best", help="comma-separated planners")
+    sb.add_argument("--time-limit", type=_positive, default=10.0, help="per-task limit in seconds")
+    sb.add_argument("--tasks-per-suite", type=int, default=10, help="tasks in each suite")
+    sb.add_argument("--quick", action="store_true", help="tiny run (for smoke tests); writes nothing")
+    sb.add_argument("--seed", type=int, default=0)
+
+    sg = sub.add_parser("generate", help="write a random task (reshape or scramble)")
+    sg.add_argument("kind", choices=["random", "scramble"])
+    sg.add_argument("--modules", type=int, default=16, help="module count (random)")
+    sg.add_argument(
+        "--base", help="task whose target is scrambled (scramble; default: the bundled default16)"
+    )
+    sg.add_argument("--depth", type=int, default=8, help="scramble depth")
+    sg.add_argument("--seed", type=int, default=0)
+    sg.add_argument("--out", required=True)
+    return p
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from maniskill_recon.model.checker import check_plan
+    from maniskill_recon.model.files import dumps, load_task, plan_to_dict, write_json_atomic
+    from maniskill_recon.planners import plan
+    from maniskill_recon.report import print_result
+
+    task = load_task(args.task)
+    result = plan(task, args.planner, time_limit=args.time_limit, seed=args.seed)
+    if result.plan is None:
+        print(f"recon: no plan found within the limits (planner {args.planner})", file=sys.stderr)
+        return EXIT_BAD_PLAN
+    verdict = check_plan(task, result.plan)
+    if not verdict.ok:  # never hand out an illegal plan
+        raise AssertionError(f"planner {args.planner} produced an invalid plan: {verdict.message}")
+    if args.table:
+        print_result(task, result, Console(stderr=True))
+    if args.out:
+        write_json_atomic(args.out, plan_to_dict(result.plan))
+        opt = "optimal" if result.optimal else f"lower bound {result.lower_bound}"
+        print(f"{len(result.plan.moves)} moves ({opt}) -> {args.out}", file=sys.stderr)
+    else:
+        sys.stdout.write(dumps(plan_to_dict(result.plan)))
+    return EXIT_OK
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from maniskill_recon.model.checker import check_plan
+    from maniskill_recon.model.files import load_plan, load_task
+
+    task = load_task(args.task)
+    plan = load_plan(args.plan)
+    if plan.task != task.name:
+        raise ReconError(f"{args.plan}: the plan is for task {plan.task!r}, not {task.name!r}")
+    verdict = check_plan(task, plan)
+    print(verdict.message, file=sys.stdout if verdict.ok else sys.stderr)
+    return EXIT_OK if verdict.ok else EXIT_BAD_PLAN
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from maniskill_recon.assets import default_task
+    from maniskill_recon.model.checker import check_plan
+    from maniskill_recon.planners import plan
+    from maniskill_recon.report import print_result
+
+    task = default_task()
+    result = plan(task, args.planner, time_limit=args.time_limit)
+    print_result(task, result)
+    if result.plan is None or not check_plan(task, result.plan).ok:
+        return EXIT_BAD_PLAN
+    return EXIT_OK
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.suite == "planning":
+        from maniskill_recon.bench.planning import run_planning_bench
+
+        return run_planning_bench(args, sys.argv)
+    from maniskill_recon.bench.throughput import run_throughput_bench
+
+    return run_throughput_bench(args, sys.argv)
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from maniskill_recon.assets import default_task
+    from maniskill_recon.model.files import load_task, task_to_dict, write_json_atomic
+    from maniskill_recon.model.generators import random_task, scramble
+
+    rng = np.random.default_rng(args.seed)
+    if args.kind == "random":
+        if args.modules < 2:
+            raise ReconError("--modules must be at least 2")
+        task = random_task(args.modules, rng, name=f"random{args.modules}-s{args.seed}")
+    else:
+        if args.depth < 0:
+            raise ReconError("--depth must be >= 0")
+        base = load_task(args.base) if args.base else default_task()
+        task = scramble(
+            base, base.initial.types, args.depth, rng, name=f"{base.name}-d{args.depth}-s{args.seed}"
+        )
+    write_json_atomic(args.out, task_to_dict(task))
+    print(
+        f"{task.name}: {task.num_modules} modules, lower bound {task.lower_bound()} -> {args.out}",
+        file=sys.stderr,
+    )
+    return EXIT_OK
+
+
+COMMANDS = {
+    "plan": _cmd_plan,
+    "check": _cmd_check,
+    "demo": _cmd_demo,
+    "bench": _cmd_bench,
+    "generate": _cmd_generate,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except ReconError as err:
+        print(f"recon: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("recon: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,244 @@
+"""The natively batched ``SpacecraftReconfig-v1``: N spacecraft as tensors, stepped together in torch.
+
+Same task, observation, action layout, reward and episode rules as :class:`.single.SpacecraftReconfigEnv`
+(see its docstring), on a CPU or CUDA device. Observations, rewards and flags are torch tensors with
+a leading batch dimension. Episodes auto-reset in the same step (gymnasium's ``SAME_STEP`` mode): the
+returned observation of a finished env is the first of its next episode, and ``info["final_obs"]``
+(with mask ``info["_final_obs"]``) holds the last state of the finished one.
+
+With ``full_mask=False`` the observation carries ``move_mask`` (B, N*N*6) instead of the flat
+``action_mask`` (B, N*N*144): the same information (legality never depends on the orientation)
+without the 24x copy. :meth:`action_masks` gives the flat mask on demand.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode
+
+from maniskill_recon.envs.action_layout import FACES, num_actions
+from maniskill_recon.envs.batched_core import LatticeKernels
+from maniskill_recon.envs.spaces import (
+    ANY_ORIENTATION,
+    encode_configuration,
+    encode_target,
+    observation_space,
+)
+from maniskill_recon.envs.task_sources import ScrambleSource, TaskSource, as_task_source
+from maniskill_recon.model.generators import realize
+from maniskill_recon.model.orientation import NUM_ORIENTATIONS
+from maniskill_recon.model.task import Task
+
+
+def _encode_bank(tasks: list[Task], device: torch.device) -> dict[str, torch.Tensor]:
+    rows = []
+    for task in tasks:
+        row = encode_configuration(task, task.initial)
+        row.update(encode_target(task))
+        rows.append(row)
+    return {
+        k: torch.as_tensor(np.stack([r[k] for r in rows]), device=device) for k in rows[0] if k != "satisfied"
+    }
+
+
+class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
+    """``num_envs`` planning environments in one set of tensors."""
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        tasks: TaskSource | Task | list[Task] | str | None = None,
+        device: str | torch.device = "cpu",
+        max_steps: int | None = None,
+        illegal_penalty: float = 1.0,
+        full_mask: bool = True,
+        seed: int | None = None,
+    ) -> None:
+        if tasks is None:
+            from maniskill_recon.assets import default_task
+
+            tasks = default_task()
+        self.source = as_task_source(tasks)
+        self.n = n = self.source.num_modules
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        self.max_steps = max_steps if max_steps is not None else 4 * n
+        self.illegal_penalty = illegal_penalty
+        self.full_mask = full_mask
+        self.k = LatticeKernels(n, self.device)
+        self.single_observation_space = observation_space(n)
+        self.single_action_space = gym.spaces.Discrete(num_actions(n))
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.spaces.MultiDiscrete(np.full(num_envs, num_actions(n)))
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(0 if seed is None else seed)
+        self._np_rng = np.random.default_rng(seed)
+
+        if isinstance(self.source, ScrambleSource):
+            base = self.source.base
+            solved = realize(base.target, base.initial.types, self._np_rng)
+            self.bank = _encode_bank([Task(base.name, solved, base.target)], self.device)
+        else:
+            bank = self.source.bank()
+            if bank is None:
+                bank = [self.source.sample(self._np_rng) for _ in range(4096)]
+            self.bank = _encode_bank(bank, self.device)
+        z = torch.zeros
+        self.cells = z(num_envs, n, 3, dtype=torch.long, device=self.device)
+        self.orient = z(num_envs, n, dtype=torch.long, device=self.device)
+        self.types = z(num_envs, n, dtype=torch.long, device=self.device)
+        self.t_cells = z(num_envs, n, 3, dtype=torch.long, device=self.device)
+        self.t_types = z(num_envs, n, dtype=torch.long, device=self.device)
+        self.t_orient = z(num_envs, n, dtype=torch.long, device=self.device)
+        self.t_keys = z(num_envs, n, dtype=torch.long, device=self.device)
+        self.type_match = z(num_envs, n, n, dtype=torch.bool, device=self.device)
+        self.steps = z(num_envs, dtype=torch.long, device=self.device)
+        self.task_index = z(num_envs, dtype=torch.long, device=self.device)
+        self._mask = z(num_envs, n, n, FACES, dtype=torch.bool, device=self.device)
+        self._sat = z(num_envs, n, dtype=torch.bool, device=self.device)
+
+    # -- episode control ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Reset all envs, or those in ``options["reset_mask"]`` (a (B,) bool tensor or array)."""
+        if seed is not None:
+            self.generator.manual_seed(seed)
+            self._np_rng = np.random.default_rng(seed)
+        mask = (options or {}).get("reset_mask")
+        ids = (
+            torch.arange(self.num_envs, device=self.device)
+            if mask is None
+            else torch.as_tensor(mask, device=self.device).nonzero().flatten()
+        )
+        self._reset_ids(ids)
+        return self._obs(), self._info(torch.zeros(self.num_envs, dtype=torch.bool, device=self.device))
+
+    def _reset_ids(self, ids: torch.Tensor) -> None:
+        if ids.numel() == 0:
+            return
+        pick = torch.randint(
+            len(self.bank["cells"]), (ids.numel(),), generator=self.generator, device=self.device
+        )
+        self.task_index[ids] = pick
+        self.cells[ids] = self.bank["cells"][pick]
+        self.orient[ids] = self.bank["orientations"][pick]
+        self.types[ids] = self.bank["types"][pick]
+        self.t_cells[ids] = self.bank["target_cells"][pick]
+        self.t_types[ids] = self.bank["target_types"][pick]
+        self.t_orient[ids] = self.bank["target_orientations"][pick]
+        self.t_keys[ids] = self.k.keys(self.t_cells[ids])
+        self.type_match[ids] = self.t_types[ids][:, :, None] == self.types[ids][:, None, :]
+        self.steps[ids] = 0
+        if isinstance(self.source, ScrambleSource):
+            self._scramble(ids)
+        self._refresh(ids)
+
+    def _scramble(self, ids: torch.Tensor) -> None:
+        """The scramble generator on the device: a batched random walk of per-env random depth."""
+        lo, hi = self.source.min_depth, self.source.max_depth  # type: ignore[attr-defined]
+        depth = torch.randint(lo, hi + 1, (ids.numel(),), generator=self.generator, device=self.device)
+        for t in range(hi):
+            active = ids[depth > t]
+            if active.numel() == 0:
+                break
+            legal = self.k.move_mask(self.cells[active], self.orient[active]).flatten(1)
+            choice = torch.multinomial(legal.to(torch.float32), 1, generator=self.generator).squeeze(1)
+            o = torch.randint(
+                NUM_ORIENTATIONS, (active.numel(),), generator=self.generator, device=self.device
+            )
+            self._apply(active, choice * NUM_ORIENTATIONS + o)
+
+    def _apply(self, ids: torch.Tensor, actions: torch.Tensor) -> None:
+        """Apply legal actions to envs ``ids`` (no legality check here)."""
+        n = self.n
+        o = actions % NUM_ORIENTATIONS
+        k = (actions // NUM_ORIENTATIONS) % FACES
+        j = (actions // (NUM_ORIENTATIONS * FACES)) % n
+        i = actions // (NUM_ORIENTATIONS * FACES * n)
+        cells_j = self.cells[ids, j]
+        direction = self.k.rot_faces[self.orient[ids, j], k]
+        self.cells[ids, i] = cells_j + self.k.dir_vec[direction]
+        self.orient[ids, i] = o
+
+    def _refresh(self, ids: torch.Tensor | None = None) -> None:
+        """Recompute the legality mask and satisfaction of envs ``ids`` (default: all)."""
+        if ids is None:
+            self._mask = self.k.move_mask(self.cells, self.orient)
+            self._sat = self._satisfied(slice(None))
+        else:
+            self._mask[ids] = self.k.move_mask(self.cells[ids], self.orient[ids])
+            self._sat[ids] = self._satisfied(ids)
+
+    def _satisfied(self, ids) -> torch.Tensor:
+        return self.k.satisfied(
+            self.cells[ids],
+            self.orient[ids],
+            self.t_keys[ids],
+            self.t_orient[ids],
+            self.type_match[ids],
+            ANY_ORIENTATION,
+        )
+
+    # -- stepping ----------------------------------------------------------------------------
+    def step(self, actions):
+        actions = torch.as_tensor(actions, device=self.device, dtype=torch.long).reshape(self.num_envs)
+        if ((actions < 0) | (actions >= num_actions(self.n))).any():
+            raise ValueError(f"actions must be in [0, {num_actions(self.n)})")
+        legal = self._mask.flatten(1).gather(1, (actions // NUM_ORIENTATIONS)[:, None]).squeeze(1)
+        ids = legal.nonzero().flatten()
+        self._apply(ids, actions[ids])
+        self.steps += 1
+        self._mask = self.k.move_mask(self.cells, self.orient)
+        self._sat = self._satisfied(slice(None))
+        lb = self.n - self._sat.sum(-1)
+        reward = -lb.to(torch.float32) / self.n - self.illegal_penalty * (~legal).to(torch.float32)
+        terminated = lb == 0
+        truncated = ~terminated & (self.steps >= self.max_steps)
+        done = terminated | truncated
+        info = self._info(~legal)
+        if done.any():
+            info["final_obs"] = {
+                "cells": self.cells.clone(),
+                "orientations": self.orient.clone(),
+                "satisfied": self._sat.clone(),
+            }
+            info["_final_obs"] = done
+            info["final_lower_bound"] = lb
+            self._reset_ids(done.nonzero().flatten())
+            info["lower_bound"] = self.n - self._sat.sum(-1)
+        return self._obs(), reward, terminated, truncated, info
+
+    # -- observations ------------------------------------------------------------------------
+    def action_masks(self) -> torch.Tensor:
+        """(B, N*N*6*24) bool flat legal-action mask."""
+        m = self._mask.flatten(1)
+        return m[:, :, None].expand(-1, -1, NUM_ORIENTATIONS).reshape(self.num_envs, -1)
+
+    def move_masks(self) -> torch.Tensor:
+        """(B, N, N, 6) bool legality of (i, j, k) for any orientation."""
+        return self._mask
+
+    def _obs(self) -> dict[str, torch.Tensor]:
+        obs = {
+            "cells": self.cells.clone(),
+            "orientations": self.orient.clone(),
+            "types": self.types.clone(),
+            "target_cells": self.t_cells.clone(),
+            "target_types": self.t_types.clone(),
+            "target_orientations": self.t_orient.clone(),
+            "satisfied": self._sat.clone(),
+        }
+        if self.full_mask:
+            obs["action_mask"] = self.action_masks()
+        else:
+            obs["move_mask"] = self._mask.flatten(1).clone()
+        return obs
+
+    def _info(self, illegal: torch.Tensor) -> dict[str, Any]:
+        lb = self.n - self._sat.sum(-1)
+        return {"lower_bound": lb, "illegal": illegal, "is_success": lb == 0}

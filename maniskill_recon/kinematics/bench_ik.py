@@ -1,0 +1,149 @@
+"""Benchmark: closed-form walker5 IK vs SAPIEN's numerical (CLIK) IK.
+
+Run with ``python -m maniskill_recon.kinematics.bench_ik [--n 10000] [--n-sapien 500] [--seed 0]``.
+
+Poses are ``fk(q)`` for joint vectors drawn uniformly within the joint limits, so every pose is
+reachable. Errors are measured with our own double-precision ``fk``: position error in metres and
+rotation error as the angle of ``R_ik^T R_target``. SAPIEN's ``Pose`` is float32, which bounds
+what its IK can achieve (~1e-7). Prints a table only; writes no files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from .batch import fk_batch, ik_batch
+from .closed_form import ik
+from .constants import JOINT_LIMITS_RAD
+
+
+def pose_errors(T: np.ndarray, T_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position error (m) and rotation angle error (rad) between ``(N, 4, 4)`` pose stacks."""
+    pos = np.linalg.norm(T[:, :3, 3] - T_ref[:, :3, 3], axis=-1)
+    # ||R1 - R2||_F = 2 sqrt(2) sin(theta / 2): accurate for tiny angles, unlike arccos(trace).
+    frob = np.linalg.norm(T[:, :3, :3] - T_ref[:, :3, :3], axis=(-2, -1))
+    rot = 2.0 * np.arcsin(np.clip(frob / (2.0 * math.sqrt(2.0)), 0.0, 1.0))
+    return pos, rot
+
+
+def best_time(fn: Callable[[], object], repeats: int) -> float:
+    """Best wall time of ``repeats`` runs (least disturbed by other load on the machine)."""
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_closed_form(T: np.ndarray) -> dict[str, float]:
+    n = len(T)
+    sols, valid = ik_batch(T)
+    pos, rot = pose_errors(fk_batch(sols[valid]), np.repeat(T, valid.sum(1), axis=0))
+    t_batch = best_time(lambda: ik_batch(T), 5)
+    m = min(n, 2000)
+    t_single = best_time(lambda: [ik(T[i]) for i in range(m)], 3) / m
+    lo, hi = np.array(JOINT_LIMITS_RAD).T
+    inside = np.all((sols[valid] >= lo) & (sols[valid] <= hi), axis=-1)
+    return {
+        "solved": float(valid.any(1).mean()),
+        "in_limits": float(inside.mean()),
+        "branches": float(valid.sum(1).mean()),
+        "pos_err": float(pos.max()),
+        "rot_err": float(rot.max()),
+        "batch_pose_s": n / t_batch,
+        "single_s": t_single,
+    }
+
+
+def bench_sapien(T: np.ndarray, q_true: np.ndarray, seed: int) -> dict[str, dict[str, float]]:
+    """CLIK from a cold start (q = 0) and from a warm start (true q + 0.2 rad noise)."""
+    import sapien
+
+    from .sapien_model import FOOT_B_INDEX, load_walker5
+
+    _scene, art = load_walker5()
+    model = art.create_pinocchio_model()
+    rng = np.random.default_rng(seed + 1)
+    lo, hi = np.array(JOINT_LIMITS_RAD).T
+    starts = {"cold": np.zeros_like(q_true), "warm": q_true + rng.normal(0.0, 0.2, q_true.shape)}
+    mask = np.ones(5, dtype=np.int32)
+    out: dict[str, dict[str, float]] = {}
+    for name, q0 in starts.items():
+        qs = np.empty_like(q_true)
+        ok = np.zeros(len(T), dtype=bool)
+        t0 = time.perf_counter()
+        for i in range(len(T)):
+            qs[i], ok[i], _ = model.compute_inverse_kinematics(
+                FOOT_B_INDEX, sapien.Pose(T[i]), q0[i], mask, eps=1e-6, max_iterations=1000, dt=0.1, damp=1e-6
+            )
+        dt = (time.perf_counter() - t0) / len(T)
+        pos, rot = pose_errors(fk_batch(qs), T)
+        # CLIK ignores joint limits: count solutions that are inside them modulo 2*pi.
+        wrapped = (qs + np.pi) % (2 * np.pi) - np.pi
+        inside = np.all((wrapped >= lo - 1e-9) & (wrapped <= hi + 1e-9), axis=1)
+        out[name] = {
+            "solved": float(ok.mean()),
+            "in_limits": float(inside.mean()),
+            "pos_err": float(pos.max()),
+            "pos_err_med": float(np.median(pos)),
+            "rot_err": float(rot.max()),
+            "single_s": dt,
+        }
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=10_000, help="random reachable poses")
+    parser.add_argument("--n-sapien", type=int, default=500, help="subsample for SAPIEN's CLIK")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+
+    rng = np.random.default_rng(args.seed)
+    lo, hi = np.array(JOINT_LIMITS_RAD).T
+    q = rng.uniform(lo, hi, size=(args.n, 5))
+    T = fk_batch(q)
+
+    cf = bench_closed_form(T)
+    k = min(args.n_sapien, args.n)
+    sp = bench_sapien(T[:k], q[:k], args.seed)
+
+    print(f"walker5 IK benchmark: {args.n} random reachable poses (SAPIEN CLIK on first {k})")
+    rows = [
+        ("closed form, single", cf, cf["single_s"]),
+        ("closed form, batched", cf, 1.0 / cf["batch_pose_s"]),
+        *((f"SAPIEN CLIK, {name}", r, r["single_s"]) for name, r in sp.items()),
+    ]
+    cols = ("method", "solved", "in lim", "max pos err", "max rot err", "us/pose", "poses/s")
+    widths = (22, 8, 8, 13, 13, 10, 12)
+    hdr = f"{cols[0]:<{widths[0]}}" + "".join(f"{c:>{w}}" for c, w in zip(cols[1:], widths[1:], strict=True))
+    print(hdr)
+    print("-" * len(hdr))
+    for label, r, sec in rows:
+        cells = (
+            f"{r['solved']:.1%}",
+            f"{r['in_limits']:.0%}",
+            f"{r['pos_err']:.1e}",
+            f"{r['rot_err']:.1e}",
+            f"{sec * 1e6:.2f}",
+            f"{1.0 / sec:,.0f}",
+        )
+        print(f"{label:<{widths[0]}}" + "".join(f"{c:>{w}}" for c, w in zip(cells, widths[1:], strict=True)))
+    print(f"closed form: {cf['branches']:.2f} branches per pose on average (CLIK returns one)")
+    for name, r in sp.items():
+        slow = r["single_s"] / cf["single_s"]
+        print(
+            f"ratio SAPIEN {name} / closed form: time per pose x{slow:.1f} vs single,"
+            f" x{r['single_s'] * cf['batch_pose_s']:.0f} vs batched; max pos err"
+            f" x{r['pos_err'] / max(cf['pos_err'], 1e-300):.1e} (median {r['pos_err_med']:.1e} m)"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,28 @@
+"""Motion planning of the walking arm: the surface map with A* (where to step) and trajectories
+(how to move the joints), after section IV.B of the paper."""
+
+from .surface_map import SurfaceMap, chain_collides, face_frame, joint_positions, max_step_manhattan
+from .trajectory import (
+    HandlingPath,
+    JointTrajectory,
+    cartesian_line,
+    handling_path,
+    joint_trajectory,
+    quintic,
+    quintic_eval,
+)
+
+__all__ = [
+    "HandlingPath",
+    "JointTrajectory",
+    "SurfaceMap",
+    "cartesian_line",
+    "chain_collides",
+    "face_frame",
+    "handling_path",
+    "joint_positions",
+    "joint_trajectory",
+    "max_step_manhattan",
+    "quintic",
+    "quintic_eval",
+]

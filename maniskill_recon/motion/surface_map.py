@@ -1,0 +1,279 @@
+"""The surface map of a structure (paper section IV.B.1, Algorithm 2) and A* over it.
+
+Nodes are the *free* faces of the modules: face ``I`` (local index) of the module at position ``C``
+of the :class:`Configuration` is free when the cell across it is empty. Its node id is the paper's
+eq. (2), ``I_num = C * 6 + I``. Two free faces are joined by an edge (weight 1) when the walking arm,
+standing with foot_a on one, can dock foot_b on the other: the relative pose has a closed-form IK
+solution whose links stay clear of every module (see :func:`chain_collides`).
+
+World frame: lattice cell ``c`` has its centre at ``c * L`` (the anchor cell is centred at the
+origin). A foot docked on a face with outward normal ``n`` sits at the face centre with ``z = n``
+(the foot's z axis points from the plate into the arm); this is also foot_b's convention in
+:func:`~maniskill_recon.kinematics.fk` (at ``q = 0`` foot_b's z is ``-z_a``: both plates face the
+arm), so the step from face a to face b is simply ``T = inv(P_a) @ P_b``.
+
+Roll: a foot's x axis can be any of the 4 lattice directions perpendicular to ``n``. The roll joints
+j1/j5 turn a full revolution, so today the 4 rolls of foot_b give identical feasibility; all four
+are still checked (batched, cheap) so that the map stays correct if the roll limits are narrowed.
+foot_a uses its canonical roll; by the arm's foot symmetry that loses nothing while j1 is unlimited.
+
+Updates: after every grab or release the map is **rebuilt** (:meth:`SurfaceMap.update`). The paper
+removes the handled cell from the adjacency list; a moved module, however, also frees/blocks faces
+of its neighbours and changes the collision test of every step whose links pass near its old or
+new cell, which for a 16-module structure is most of the map, and a rebuild takes only milliseconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from functools import cache
+from typing import Literal
+
+import networkx as nx
+import numpy as np
+
+from maniskill_recon.kinematics import LINK_LENGTHS_M, MODULE_EDGE_M, ik_batch
+from maniskill_recon.kinematics.constants import ARM_LENGTH_M, LINK_RADIUS_M
+from maniskill_recon.model.lattice import Cell
+from maniskill_recon.model.orientation import DIRECTION_TUPLES, DIRECTION_VECTORS, ROTATION_FACES
+from maniskill_recon.model.spacecraft import Configuration
+
+L = MODULE_EDGE_M
+A1 = LINK_LENGTHS_M[0]
+_LINKS = np.asarray(LINK_LENGTHS_M, dtype=float)
+#: Maximum spacing of the collision samples along the arm's axis.
+SAMPLE_SPACING_M = 0.02
+#: Cubes are inflated by the link radius plus half a sample spacing: every point of the checked
+#: part of the axis is within ``SAMPLE_SPACING_M / 2`` of a sample, so no penetration is missed.
+COLLISION_MARGIN_M = LINK_RADIUS_M + SAMPLE_SPACING_M / 2
+#: The first/last part of the chain (arc length) that is not checked: there the links leave the
+#: plate, which touches its own module by design. Links 1 and 4 run along the face normals into the
+#: free cells, so beyond this distance they are checked like the rest.
+FOOT_CLEARANCE_M = LINK_RADIUS_M + SAMPLE_SPACING_M
+#: Canonical x axis (direction index) of a foot whose z is direction d: +-x -> +y, +-y -> +z, +-z -> +x.
+_CANONICAL_X = (1, 4, 1, 4, 0, 0)
+
+
+def _roll_rotations() -> np.ndarray:
+    """``(6, 4, 3, 3)``: foot rotation for normal direction d and roll r (x rotated by r * 90 deg)."""
+    out = np.zeros((6, 4, 3, 3))
+    for d in range(6):
+        n = DIRECTION_VECTORS[d].astype(float)
+        x0 = DIRECTION_VECTORS[_CANONICAL_X[d]].astype(float)
+        for r, (c, s) in enumerate(((1, 0), (0, 1), (-1, 0), (0, -1))):
+            x = c * x0 + s * np.cross(n, x0)
+            out[d, r] = np.stack([x, np.cross(n, x), n], axis=1)  # y = z cross x: right-handed
+    return out
+
+
+_ROLL_ROT = _roll_rotations()
+
+
+def face_frames(cells: np.ndarray, directions: np.ndarray, roll: int | np.ndarray = 0) -> np.ndarray:
+    """Foot poses ``(N, 4, 4)`` (world) docked on the faces of ``cells`` (``(N, 3)``) with outward
+    normals ``directions`` (``(N,)`` direction indices): origin at the face centre, z = normal."""
+    d = np.asarray(directions, dtype=np.int64)
+    T = np.zeros((len(d), 4, 4))
+    T[:, :3, :3] = _ROLL_ROT[d, np.broadcast_to(np.asarray(roll) % 4, d.shape)]
+    T[:, :3, 3] = (np.asarray(cells, dtype=float).reshape(-1, 3) + 0.5 * DIRECTION_VECTORS[d]) * L
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def face_frame(cell: Cell, direction: int, roll: int = 0) -> np.ndarray:
+    """Foot pose (4x4, world) docked on the face of ``cell`` whose outward normal is ``direction``."""
+    return face_frames(np.array([cell]), np.array([direction]), roll)[0]
+
+
+def _inverse(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms ``(..., 4, 4)`` (transpose, no general matrix inverse)."""
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def joint_positions(q: np.ndarray) -> np.ndarray:
+    """Positions of j1..j5 (``(..., 5, 3)``, foot_a frame) for joint vectors ``q`` (``(..., 5)``).
+
+    Mirrors the chain of :func:`~maniskill_recon.kinematics.fk`:
+    ``Rz(q1) Tz(a1) Ry(q2) Tz(a2) Ry(q3) Tz(a3) Ry(q4) Tz(a4) Rz(q5) Rx(pi)``; the pitch joints are
+    parallel, so link k points along ``sin(phi_k) u + cos(phi_k) z`` with ``u = (cos q1, sin q1, 0)``
+    and ``phi_k`` the cumulative pitch. j1 is foot_a's origin, j5 foot_b's.
+    """
+    q = np.asarray(q, dtype=float)
+    u = np.stack([np.cos(q[..., 0]), np.sin(q[..., 0]), np.zeros_like(q[..., 0])], axis=-1)
+    z = np.array([0.0, 0.0, 1.0])
+    phi = np.cumsum(q[..., 1:4], axis=-1)
+    dirs = np.sin(phi)[..., None] * u[..., None, :] + np.cos(phi)[..., None] * z
+    first = np.broadcast_to(A1 * z, (*q.shape[:-1], 1, 3))
+    segments = np.concatenate([first, _LINKS[1:, None] * dirs], axis=-2)
+    origin = np.zeros((*q.shape[:-1], 1, 3))
+    return np.concatenate([origin, np.cumsum(segments, axis=-2)], axis=-2)
+
+
+def _sample_params() -> tuple[np.ndarray, np.ndarray]:
+    """Link index and fraction along it of every collision sample (the joints j2..j4 included)."""
+    bounds = np.concatenate([[0.0], np.cumsum(_LINKS)])
+    n = math.ceil((ARM_LENGTH_M - 2 * FOOT_CLEARANCE_M) / SAMPLE_SPACING_M) + 1
+    s = np.unique(
+        np.concatenate([np.linspace(FOOT_CLEARANCE_M, ARM_LENGTH_M - FOOT_CLEARANCE_M, n), bounds[1:-1]])
+    )
+    link = np.clip(np.searchsorted(bounds, s, side="right") - 1, 0, 3)
+    return link, (s - bounds[link]) / _LINKS[link]
+
+
+_SAMPLE_LINK, _SAMPLE_FRAC = _sample_params()
+
+
+def chain_samples(q: np.ndarray) -> np.ndarray:
+    """Collision sample points ``(..., S, 3)`` along the arm's axis, in foot_a's frame."""
+    J = joint_positions(q)
+    start, end = J[..., _SAMPLE_LINK, :], J[..., _SAMPLE_LINK + 1, :]
+    return start + _SAMPLE_FRAC[:, None] * (end - start)
+
+
+def chain_collides(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) -> np.ndarray:
+    """Collision test of arm configurations against the module cubes.
+
+    The arm is modelled as its axis (a polyline through j1..j5) swept by a sphere of radius
+    ``LINK_RADIUS_M``; it collides when a sample of the axis comes closer than
+    ``COLLISION_MARGIN_M`` to a cube (exact point-box distance), ignoring the first and last
+    ``FOOT_CLEARANCE_M`` of the chain, where it leaves the foot plates. Foot plates, the carried
+    module and self-collision are not modelled.
+
+    Args:
+        P_a: ``(4, 4)`` or ``(..., 4, 4)`` world pose of foot_a.
+        q: ``(..., 5)`` joint vectors.
+        cube_centres: ``(M, 3)`` world centres of the obstacle cubes (edge ``L``).
+
+    Returns:
+        ``(...)`` bool, True where the configuration collides.
+    """
+    P_a = np.asarray(P_a, dtype=float)
+    pts = chain_samples(q) @ np.swapaxes(P_a[..., :3, :3], -1, -2) + P_a[..., None, :3, 3]
+    hit = np.zeros(pts.shape[:-2], dtype=bool)
+    margin2 = COLLISION_MARGIN_M**2
+    for c in np.asarray(cube_centres, dtype=float).reshape(-1, 3):
+        gap = np.maximum(np.abs(pts - c) - L / 2, 0.0)
+        hit |= np.any(np.einsum("...i,...i->...", gap, gap) < margin2, axis=-1)
+    return hit
+
+
+@cache
+def max_step_manhattan() -> int:
+    """Largest Manhattan distance (lattice units) between the modules of two faces one step apart.
+
+    Enumerated once with IK only (collisions can only remove steps, so this bounds every map):
+    foot_a on the +z face of cell 0, foot_b on every face of every cell within reach. Lattice
+    rotations map any foot_a face to this one and preserve Manhattan distances.
+    """
+    r = math.ceil(ARM_LENGTH_M / L) + 1
+    axis = np.arange(-r, r + 1)
+    cells = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    cells, dirs = np.repeat(cells, 6, axis=0), np.tile(np.arange(6), len(cells))
+    T = _inverse(face_frame((0, 0, 0), 4)) @ face_frames(cells, dirs)
+    _, valid = ik_batch(T)
+    return int(np.abs(cells[valid.any(axis=1)]).sum(axis=1).max())
+
+
+@dataclass(frozen=True)
+class SurfaceMap:
+    """Free faces of a configuration and the arm steps between them (see the module docstring).
+
+    Node attributes: ``pos`` (module position C), ``face`` (local face I), ``cell``, ``direction``
+    (world direction of the outward normal). Edge attributes: ``weight`` (1), and one
+    collision-free step ``q`` from the smaller node id to the larger with foot_b at ``roll``.
+    """
+
+    config: Configuration
+    exclude: frozenset[int]
+    graph: nx.Graph
+
+    @classmethod
+    def build(cls, config: Configuration, exclude: Iterable[int] = frozenset()) -> SurfaceMap:
+        """Map of ``config`` with the modules at positions ``exclude`` treated as absent."""
+        exclude = frozenset(exclude)
+        present = [p for p in range(len(config)) if p not in exclude]
+        occupied = {config.cells[p] for p in present}
+        graph = nx.Graph()
+        for p in present:
+            cell = config.cells[p]
+            for face, d in enumerate(ROTATION_FACES[config.orientations[p]]):
+                dx, dy, dz = DIRECTION_TUPLES[d]
+                if (cell[0] + dx, cell[1] + dy, cell[2] + dz) not in occupied:
+                    graph.add_node(p * 6 + face, pos=p, face=face, cell=cell, direction=d)
+        nodes = sorted(graph.nodes)
+        if len(nodes) >= 2:
+            cls._add_edges(graph, nodes, np.array([config.cells[p] for p in present], dtype=float) * L)
+        return cls(config, exclude, graph)
+
+    @staticmethod
+    def _add_edges(graph: nx.Graph, nodes: list[int], cube_centres: np.ndarray) -> None:
+        """Batched IK + collision test of every pair of free faces within arm reach."""
+        cells = np.array([graph.nodes[v]["cell"] for v in nodes])
+        dirs = np.array([graph.nodes[v]["direction"] for v in nodes])
+        frames = np.stack([face_frames(cells, dirs, r) for r in range(4)], axis=1)  # (N, 4 rolls, 4, 4)
+        centres = frames[:, 0, :3, 3]
+        i, j = np.triu_indices(len(nodes), k=1)
+        near = np.linalg.norm(centres[i] - centres[j], axis=1) <= ARM_LENGTH_M + 1e-9
+        i, j = i[near], j[near]
+        inv_a = _inverse(frames[i, 0])  # (K, 4, 4)
+        T = inv_a[:, None] @ frames[j]  # (K, 4 rolls, 4, 4)
+        sols, valid = ik_batch(T.reshape(-1, 4, 4))
+        sols, valid = sols.reshape(len(i), 16, 5), valid.reshape(len(i), 16)  # 4 rolls x 4 branches
+        k, slot = np.nonzero(valid)
+        # The links' positions depend on (pair, q1..q4) only; the 4 rolls differ in q5 alone, so
+        # each distinct arm shape is collision-tested once.
+        shape_key = np.column_stack([k, np.round(sols[k, slot, :4], 9)])
+        _, first, inverse = np.unique(shape_key, axis=0, return_index=True, return_inverse=True)
+        hit = chain_collides(frames[i[k[first]], 0], sols[k[first], slot[first]], cube_centres)
+        clear = np.zeros_like(valid)
+        clear[k, slot] = ~hit[inverse.reshape(-1)]
+        for kk in np.nonzero(clear.any(axis=1))[0]:
+            first = int(np.argmax(clear[kk]))
+            graph.add_edge(nodes[i[kk]], nodes[j[kk]], weight=1, q=sols[kk, first].copy(), roll=first // 4)
+
+    def update(self, config: Configuration, exclude: Iterable[int] = frozenset()) -> SurfaceMap:
+        """The map after a grab/release: a full rebuild (see the module docstring for why)."""
+        return SurfaceMap.build(config, exclude)
+
+    # -- queries ---------------------------------------------------------------------------
+    @staticmethod
+    def node_id(pos: int, face: int) -> int:
+        """Eq. (2): ``I_num = C * 6 + I`` (module position C, local face I)."""
+        return pos * 6 + face
+
+    def foothold(self, node: int, roll: int = 0) -> np.ndarray:
+        """World pose (4x4) of a foot docked on ``node`` (z = outward normal, x per ``roll``)."""
+        a = self.graph.nodes[node]
+        return face_frame(a["cell"], a["direction"], roll)
+
+    def manhattan(self, a: int, b: int) -> int:
+        """The paper's h: Manhattan distance between the two faces' module centres, lattice units."""
+        ca, cb = self.graph.nodes[a]["cell"], self.graph.nodes[b]["cell"]
+        return sum(abs(x - y) for x, y in zip(ca, cb, strict=True))
+
+    def admissible_h(self, a: int, b: int) -> int:
+        """``ceil(manhattan / D)``, D = :func:`max_step_manhattan`: a step cuts Manhattan by <= D."""
+        return -(-self.manhattan(a, b) // max_step_manhattan())
+
+    def path(
+        self, start: int, goal: int, heuristic: Literal["admissible", "paper"] = "admissible"
+    ) -> list[int]:
+        """Shortest foothold sequence from ``start`` to ``goal`` (node ids, both included), by A*.
+
+        The paper's heuristic (Manhattan distance of the module centres) is **not admissible** with
+        unit edge weights: one step can cover up to :func:`max_step_manhattan` lattice units (e.g.
+        top face to top face three modules along, cost 1 but h = 3), so A* with it may return a
+        longer path. The default divides by that bound and rounds up, which is admissible and
+        consistent (adjacent nodes differ by at most one), so the path is shortest.
+        ``heuristic="paper"`` keeps the paper's version. Raises ``networkx.NetworkXNoPath``
+        when the goal cannot be reached.
+        """
+        h = self.admissible_h if heuristic == "admissible" else self.manhattan
+        return nx.astar_path(self.graph, start, goal, heuristic=h, weight="weight")

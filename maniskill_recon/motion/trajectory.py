@@ -1,0 +1,257 @@
+"""Joint and Cartesian trajectories of the walking arm (paper section IV.B.2, eq. 6 and Fig. 11).
+
+* :func:`quintic` / :func:`quintic_eval`: eq. (6), ``theta(t) = sum_k alpha_k t^k`` with the six
+  boundary conditions (position, velocity, acceleration at both ends), per joint, vectorised.
+* :func:`joint_trajectory`: quintic segments chained through waypoints, at rest at each waypoint.
+* :func:`cartesian_line`: a straight line of foot_b poses solved with the closed-form IK.
+* :func:`handling_path`: the Fig. 11 handling motion (retreat, swing, dock).
+
+All poses are foot_b in foot_a's frame, as taken by :func:`~maniskill_recon.kinematics.ik`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from maniskill_recon.kinematics import MODULE_EDGE_M, ik
+
+_K = np.arange(6)
+
+
+def quintic(
+    q0: ArrayLike,
+    q1: ArrayLike,
+    T: float,
+    v0: ArrayLike = 0.0,
+    v1: ArrayLike = 0.0,
+    a0: ArrayLike = 0.0,
+    a1: ArrayLike = 0.0,
+) -> np.ndarray:
+    """Coefficients ``alpha_0..alpha_5`` (shape ``(6, *joints)``) of eq. (6) over ``[0, T]``.
+
+    Closed-form solution of the 6x6 boundary-value system: the first three coefficients come from
+    the conditions at ``t = 0``, the last three from the conditions at ``t = T``.
+    """
+    if T <= 0:
+        raise ValueError(f"quintic: duration must be positive, got {T}")
+    q0, q1, v0, v1, a0, a1 = np.broadcast_arrays(
+        *(np.asarray(x, dtype=float) for x in (q0, q1, v0, v1, a0, a1))
+    )
+    dq = q1 - q0
+    c3 = (20 * dq - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T**2) / (2 * T**3)
+    c4 = (-30 * dq + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T**2) / (2 * T**4)
+    c5 = (12 * dq - 6 * (v1 + v0) * T + (a1 - a0) * T**2) / (2 * T**5)
+    return np.stack([q0, v0, a0 / 2, c3, c4, c5])
+
+
+def _basis(t: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows ``t^k``, ``d/dt t^k`` and ``d2/dt2 t^k`` for ``k = 0..5`` (shape ``(*t.shape, 6)``)."""
+    t = np.asarray(t, dtype=float)[..., None]
+    pos = t**_K
+    vel = _K * t ** np.maximum(_K - 1, 0)
+    acc = _K * (_K - 1) * t ** np.maximum(_K - 2, 0)
+    return pos, vel, acc
+
+
+def quintic_eval(coeffs: np.ndarray, t: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, velocity and acceleration (each ``(*t.shape, *joints)``) of a quintic at times ``t``."""
+    coeffs = np.asarray(coeffs, dtype=float)
+    flat = coeffs.reshape(6, -1)
+    out = tuple(b @ flat for b in _basis(t))
+    shape = np.shape(t) + coeffs.shape[1:]
+    return out[0].reshape(shape), out[1].reshape(shape), out[2].reshape(shape)
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    """Samples of a joint trajectory: times ``t`` ``(N,)`` and ``q, qd, qdd`` ``(N, 5)``."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+
+    def then(self, other: JointTrajectory) -> JointTrajectory:
+        """This trajectory followed by ``other`` (whose first sample, the junction, is dropped)."""
+        t = np.concatenate([self.t, self.t[-1] + other.t[1:] - other.t[0]])
+        return JointTrajectory(
+            t,
+            *(
+                np.concatenate([a, b[1:]])
+                for a, b in ((self.q, other.q), (self.qd, other.qd), (self.qdd, other.qdd))
+            ),
+        )
+
+
+def _sample_times(total: float, dt: float) -> np.ndarray:
+    """``0, dt, 2 dt, ...`` with the end time ``total`` always included as the last sample."""
+    if dt <= 0:
+        raise ValueError(f"dt must be positive, got {dt}")
+    n = int(np.ceil(total / dt - 1e-9))
+    return np.minimum(np.arange(n + 1) * dt, total)
+
+
+def joint_trajectory(waypoints: ArrayLike, durations: Sequence[float], dt: float) -> JointTrajectory:
+    """Chain quintic segments through ``waypoints`` (``(m, n)``), resting (v = a = 0) at each one."""
+    W = np.asarray(waypoints, dtype=float)
+    durations = np.asarray(durations, dtype=float)
+    if W.ndim != 2 or len(W) < 2 or durations.shape != (len(W) - 1,):
+        raise ValueError("joint_trajectory: need (m, n) waypoints, m >= 2, and m - 1 durations")
+    coeffs = np.stack([quintic(W[s], W[s + 1], float(durations[s])) for s in range(len(durations))])
+    starts = np.concatenate([[0.0], np.cumsum(durations)])
+    t = _sample_times(float(starts[-1]), dt)
+    seg = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(durations) - 1)
+    pos, vel, acc = _basis(t - starts[seg])
+    # Each sample uses its own segment's coefficients: (N, 6) x (N, 6, n) -> (N, n).
+    q, qd, qdd = (np.einsum("tk,tkn->tn", b, coeffs[seg]) for b in (pos, vel, acc))
+    return JointTrajectory(t, q, qd, qdd)
+
+
+# -- rotations ---------------------------------------------------------------------------------
+def _hat(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def rot_log(R: np.ndarray) -> np.ndarray:
+    """Axis-angle vector ``w`` with ``exp(hat(w)) = R`` (``|w| <= pi``), robust near 0 and pi."""
+    vee = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    angle = float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    if angle < 1e-9:
+        return vee / 2.0
+    if np.pi - angle < 1e-6:
+        # sin(angle) ~ 0: read the axis from R + I = 2 a a^T (+ O(pi - angle)) instead.
+        M = (R + np.eye(3)) / 2.0
+        col = int(np.argmax(np.diag(M)))
+        axis = M[:, col] / np.sqrt(M[col, col])
+        return angle * (axis if axis @ vee >= 0 else -axis)
+    return angle / (2.0 * np.sin(angle)) * vee
+
+
+def rot_exp(w: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula."""
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-12:
+        return np.eye(3) + _hat(w)
+    K = _hat(w / angle)
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
+
+
+def interpolate_pose(T0: np.ndarray, T1: np.ndarray, s: float) -> np.ndarray:
+    """Pose at fraction ``s``: linear in position, geodesic (axis-angle, = slerp) in rotation."""
+    T = np.eye(4)
+    T[:3, :3] = T0[:3, :3] @ rot_exp(s * rot_log(T0[:3, :3].T @ T1[:3, :3]))
+    T[:3, 3] = (1.0 - s) * T0[:3, 3] + s * T1[:3, 3]
+    return T
+
+
+def solve_poses(poses: Sequence[np.ndarray], q_ref: ArrayLike, what: str = "pose") -> np.ndarray:
+    """IK of each pose, taking the branch nearest the previous solution (``(n, 5)``).
+
+    The distance is the plain (unwrapped) joint difference: every joint is limited to at most
+    ``[-pi, pi]``, so a joint cannot pass through +-pi and the wrapped distance would be wrong.
+    """
+    prev = np.asarray(q_ref, dtype=float).reshape(5)
+    out = np.empty((len(poses), 5))
+    for k, T in enumerate(poses):
+        sols = ik(T, q_ref=prev)
+        if len(sols) == 0:
+            raise ValueError(f"{what} unreachable at step {k}")
+        prev = out[k] = sols[int(np.argmin(np.linalg.norm(sols - prev, axis=1)))]
+    return out
+
+
+def cartesian_line(T0: np.ndarray, T1: np.ndarray, n: int, q_ref: ArrayLike) -> np.ndarray:
+    """Joint vectors (``(n, 5)``) along the straight foot_b line from ``T0`` to ``T1`` (both included).
+
+    Raises ``ValueError("cartesian line unreachable at step k")`` when pose ``k`` has no IK solution.
+    """
+    if n < 2:
+        raise ValueError(f"cartesian_line: need n >= 2 poses, got {n}")
+    poses = [interpolate_pose(T0, T1, s) for s in np.linspace(0.0, 1.0, n)]
+    return solve_poses(poses, q_ref, "cartesian line")
+
+
+def translated(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """``T`` moved by ``offset`` (foot_a frame), orientation unchanged."""
+    out = np.array(T, dtype=float)
+    out[:3, 3] += offset
+    return out
+
+
+# -- Fig. 11 handling path --------------------------------------------------------------------
+@dataclass(frozen=True)
+class HandlingPath:
+    """Key foot_b poses ``P0`` (grasp), ``P1`` (retreated), ``P2`` (above target), ``P3`` (docked),
+    their joint vectors ``q_key`` (``(4, 5)``, one continuous IK branch) and the retreat/dock lines
+    as joint arrays. Not collision-checked: the carried module is not part of the arm model."""
+
+    poses: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    q_key: np.ndarray
+    retreat: np.ndarray
+    dock: np.ndarray
+
+    def waypoints(self) -> np.ndarray:
+        """All joint waypoints in order: the retreat line, then the dock line (the swing joins them)."""
+        return np.concatenate([self.retreat, self.dock])
+
+    def _line(self, a: int, b: int, duration: float, dt: float, q_ref: np.ndarray) -> JointTrajectory:
+        # Quintic time scaling s(t) of the straight line: it starts and ends at rest in Cartesian
+        # space, and IK of the poses at s(t) keeps the foot exactly on the line.
+        t = _sample_times(duration, dt)
+        s, _, _ = quintic_eval(quintic(0.0, 1.0, duration), t)
+        q = solve_poses(
+            [interpolate_pose(self.poses[a], self.poses[b], float(x)) for x in s], q_ref, "handling line"
+        )
+        # Joint rates of a Cartesian segment are numerical (np.gradient), not analytic.
+        qd = np.gradient(q, t, axis=0) if len(t) > 2 else np.zeros_like(q)
+        qdd = np.gradient(qd, t, axis=0) if len(t) > 2 else np.zeros_like(q)
+        return JointTrajectory(t, q, qd, qdd)
+
+    def trajectory(
+        self, dt: float = 0.05, durations: tuple[float, float, float] = (2.0, 4.0, 2.0)
+    ) -> JointTrajectory:
+        """Full joint trajectory: retreat line, joint-space quintic swing ``P1 -> P2``, dock line."""
+        retreat = self._line(0, 1, durations[0], dt, self.q_key[0])
+        swing = joint_trajectory(self.q_key[1:3], [durations[1]], dt)
+        dock = self._line(2, 3, durations[2], dt, self.q_key[2])
+        return retreat.then(swing).then(dock)
+
+
+def handling_path(
+    T_pick: np.ndarray,
+    T_place: np.ndarray,
+    d: float = 0.5 * MODULE_EDGE_M,
+    *,
+    q_start: ArrayLike | None = None,
+    n_pick: ArrayLike | None = None,
+    n_place: ArrayLike | None = None,
+    n_line: int = 10,
+) -> HandlingPath:
+    """Fig. 11: retreat from ``T_pick`` along the grasped interface normal ``n_pick`` by ``d`` to P1,
+    swing to P2 = ``T_place`` moved ``d`` out along the target interface normal ``n_place``, then dock
+    along ``-n_place``.
+
+    The normals default to foot_b's z axis at the two poses: foot_b's z points from the plate into
+    the arm, so for a module held by its face opposite the interface this is the direction out of
+    the structure. ``q_start`` picks the IK branch at ``T_pick`` (default: its first solution).
+    Raises ``ValueError`` when a pose along either line has no IK solution.
+    """
+    T_pick, T_place = np.asarray(T_pick, dtype=float), np.asarray(T_place, dtype=float)
+    n1 = T_pick[:3, 2] if n_pick is None else np.asarray(n_pick, dtype=float)
+    n2 = T_place[:3, 2] if n_place is None else np.asarray(n_place, dtype=float)
+    P1 = translated(T_pick, d * n1 / np.linalg.norm(n1))
+    P2 = translated(T_place, d * n2 / np.linalg.norm(n2))
+    if q_start is None:
+        sols = ik(T_pick)
+        if len(sols) == 0:
+            raise ValueError("handling path unreachable at step 0 (the grasp pose)")
+        q_start = sols[0]
+    retreat = cartesian_line(T_pick, P1, n_line, q_start)
+    (q2,) = solve_poses([P2], retreat[-1], "handling swing target")
+    dock = cartesian_line(P2, T_place, n_line, q2)
+    q_key = np.stack([retreat[0], retreat[-1], dock[0], dock[-1]])
+    return HandlingPath((T_pick, P1, P2, T_place), q_key, retreat, dock)

@@ -1,0 +1,28 @@
+"""Shared fixtures: the bundled tasks and small helpers."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SPACECRAFT = ROOT / "assets" / "spacecraft"
+
+
+@pytest.fixture
+def example_task_dict() -> dict:
+    return json.loads((SPACECRAFT / "example-L4.task.json").read_text())
+
+
+@pytest.fixture
+def example_plan_dict() -> dict:
+    return json.loads((SPACECRAFT / "example-L4.plan.json").read_text())
+
+
+def mutate(data: dict, fn) -> dict:
+    out = copy.deepcopy(data)
+    fn(out)
+    return out

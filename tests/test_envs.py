@@ -149,7 +149,7 @@ def test_truncation_and_same_step_autoreset():
     venv = BatchedSpacecraftReconfigEnv(num_envs=4, tasks=task, max_steps=3, seed=0)
     obs, _ = venv.reset()
     start = obs["cells"].clone()
-    for t in range(3):
+    for _t in range(3):
         m = venv.move_masks().flatten(1).float()
         a = m.argmax(1) * 24
         obs, r, term, trunc, info = venv.step(a)

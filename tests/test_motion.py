@@ -98,7 +98,9 @@ def test_joint_positions_match_fk() -> None:
     q = np.random.default_rng(0).uniform(-2.5, 2.5, (50, 5))
     J = joint_positions(q)
     np.testing.assert_allclose(J[:, 4], np.stack([fk(x)[:3, 3] for x in q]), atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(np.diff(J, axis=1), axis=2), np.tile([0.5, 0.75, 0.75, 0.5], (50, 1)))
+    np.testing.assert_allclose(
+        np.linalg.norm(np.diff(J, axis=1), axis=2), np.tile([0.5, 0.75, 0.75, 0.5], (50, 1))
+    )
 
 
 def test_known_walking_steps_are_edges() -> None:
@@ -131,14 +133,18 @@ def test_edges_match_ik_and_collision_test(config: Configuration) -> None:
         # IK succeeds, so the collision test must be what rejected every branch of every roll.
         assert all(chain_collides(Pa, s, obstacles).all() for s in sols if len(s))
         rejected += 1
-    assert rejected > 0
+    # Two modules: every non-edge is already out of IK reach; the L-shaped seven has real rejections.
+    assert rejected > 0 or config is TWO
 
 
 def test_exclude_treats_module_as_absent() -> None:
     smap = SurfaceMap.build(SEVEN, exclude={2})
     assert not any(smap.graph.nodes[v]["pos"] == 2 for v in smap.graph)
     # Module 1's face towards the excluded module 2 (world +x: local face 1 under ROT) is now free.
-    assert SurfaceMap.node_id(1, 1) in smap.graph and SurfaceMap.node_id(1, 1) not in SurfaceMap.build(SEVEN).graph
+    assert (
+        SurfaceMap.node_id(1, 1) in smap.graph
+        and SurfaceMap.node_id(1, 1) not in SurfaceMap.build(SEVEN).graph
+    )
     rebuilt = SurfaceMap.build(SEVEN).update(SEVEN, exclude={2})
     assert set(rebuilt.graph.edges) == set(smap.graph.edges)
 
@@ -174,6 +180,8 @@ def test_heuristics_bounds() -> None:
     goal = max(smap.graph.nodes)
     dist = nx.single_source_shortest_path_length(smap.graph, goal)
     assert all(smap.admissible_h(v, goal) <= d for v, d in dist.items())
+    # The paper's h overestimates somewhere (one step spans several lattice units): not admissible.
+    assert any(smap.manhattan(v, goal) > d for v, d in dist.items())
 
 
 def test_build_time_16_modules() -> None:
@@ -182,7 +190,8 @@ def test_build_time_16_modules() -> None:
     t0 = time.perf_counter()
     smap = SurfaceMap.build(config)
     elapsed = time.perf_counter() - t0
-    print(f"default16: {smap.graph.number_of_nodes()} nodes, {smap.graph.number_of_edges()} edges, {elapsed:.3f} s")
+    g = smap.graph
+    print(f"default16: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges, {elapsed:.3f} s")
     assert nx.is_connected(smap.graph)
 
 
@@ -193,7 +202,9 @@ vec5 = st.lists(st.floats(-3.0, 3.0), min_size=5, max_size=5).map(np.array)
 
 @settings(max_examples=100, deadline=None)
 @given(vec5, vec5, st.floats(0.2, 5.0), vec5, vec5, vec5, vec5)
-def test_quintic_boundary_conditions(q0, q1, T, v0, v1, a0, a1) -> None:  # noqa: ANN001
+def test_quintic_boundary_conditions(
+    q0: np.ndarray, q1: np.ndarray, T: float, v0: np.ndarray, v1: np.ndarray, a0: np.ndarray, a1: np.ndarray
+) -> None:
     c = quintic(q0, q1, T, v0, v1, a0, a1)
     pos, vel, acc = quintic_eval(c, np.array([0.0, T]))
     for got, want in ((pos, (q0, q1)), (vel, (v0, v1)), (acc, (a0, a1))):
@@ -258,4 +269,5 @@ def test_handling_path() -> None:
     np.testing.assert_allclose(fk(traj.q[0]), P0, atol=1e-9)
     np.testing.assert_allclose(fk(traj.q[-1]), P3, atol=1e-9)
     assert np.abs(np.diff(traj.q, axis=0)).max() < 0.2  # continuous across the three segments
-    np.testing.assert_allclose(traj.qd[[0, -1]], 0.0, atol=1e-6)
+    np.testing.assert_allclose(traj.qd[[0, -1]], 0.0, atol=1e-12)  # starts and ends at rest
+    np.testing.assert_allclose(traj.qdd[[0, -1]], 0.0, atol=1e-12)

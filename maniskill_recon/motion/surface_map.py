@@ -20,7 +20,7 @@ foot_a uses its canonical roll; by the arm's foot symmetry that loses nothing wh
 Updates: after every grab or release the map is **rebuilt** (:meth:`SurfaceMap.update`). The paper
 removes the handled cell from the adjacency list; a moved module, however, also frees/blocks faces
 of its neighbours and changes the collision test of every step whose links pass near its old or
-new cell, which for a 16-module structure is most of the map, and a rebuild takes only milliseconds.
+new cell, which for a 16-module structure is most of the map; a rebuild takes ~50 ms there.
 """
 
 from __future__ import annotations
@@ -259,7 +259,11 @@ class SurfaceMap:
         return sum(abs(x - y) for x, y in zip(ca, cb, strict=True))
 
     def admissible_h(self, a: int, b: int) -> int:
-        """``ceil(manhattan / D)``, D = :func:`max_step_manhattan`: a step cuts Manhattan by <= D."""
+        """``ceil(manhattan / D)``, D = :func:`max_step_manhattan`: a step cuts Manhattan by <= D.
+
+        D is 8 for walker5 (e.g. onto the downward face of a module 2, 2, 4 cells away), so this h
+        is weak but correct, and the bound is not idle: station16's map has a step of Manhattan 7.
+        """
         return -(-self.manhattan(a, b) // max_step_manhattan())
 
     def path(

@@ -91,8 +91,9 @@ def _sample_times(total: float, dt: float) -> np.ndarray:
     """``0, dt, 2 dt, ...`` with the end time ``total`` always included as the last sample."""
     if dt <= 0:
         raise ValueError(f"dt must be positive, got {dt}")
-    n = int(np.ceil(total / dt - 1e-9))
-    return np.minimum(np.arange(n + 1) * dt, total)
+    # A last gap shorter than 1e-6 dt is merged into the end sample (no near-duplicate times).
+    n = max(1, int(np.ceil(total / dt - 1e-6)))
+    return np.append(np.arange(n) * dt, total)
 
 
 def joint_trajectory(waypoints: ArrayLike, durations: Sequence[float], dt: float) -> JointTrajectory:
@@ -202,13 +203,17 @@ class HandlingPath:
         # Quintic time scaling s(t) of the straight line: it starts and ends at rest in Cartesian
         # space, and IK of the poses at s(t) keeps the foot exactly on the line.
         t = _sample_times(duration, dt)
-        s, _, _ = quintic_eval(quintic(0.0, 1.0, duration), t)
+        s, sd, sdd = quintic_eval(quintic(0.0, 1.0, duration), t)
         q = solve_poses(
             [interpolate_pose(self.poses[a], self.poses[b], float(x)) for x in s], q_ref, "handling line"
         )
-        # Joint rates of a Cartesian segment are numerical (np.gradient), not analytic.
-        qd = np.gradient(q, t, axis=0) if len(t) > 2 else np.zeros_like(q)
-        qdd = np.gradient(qd, t, axis=0) if len(t) > 2 else np.zeros_like(q)
+        # Chain rule through the path parameter: qd = q'(s) sd, qdd = q''(s) sd^2 + q'(s) sdd, with
+        # q'(s), q''(s) by second-order finite differences; exact rest at both ends (sd = sdd = 0).
+        order = 2 if len(s) > 2 else 1
+        dqds = np.gradient(q, s, axis=0, edge_order=order)
+        d2qds2 = np.gradient(dqds, s, axis=0, edge_order=order)
+        qd = dqds * sd[:, None]
+        qdd = d2qds2 * sd[:, None] ** 2 + dqds * sdd[:, None]
         return JointTrajectory(t, q, qd, qdd)
 
     def trajectory(

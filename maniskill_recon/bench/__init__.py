@@ -1,0 +1,1 @@
+"""Benchmarks: planning suites and env throughput, written to ``leaderboard/`` with provenance."""

@@ -1,0 +1,114 @@
+"""Where a benchmark result comes from: commit, exact command, machine, date; and atomic table writers."""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import io
+import os
+import platform
+import shlex
+import subprocess
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from maniskill_recon.model.files import write_json_atomic, write_text_atomic
+
+
+def git_commit() -> str:
+    """HEAD's hash, with ``+dirty`` when tracked files differ from it."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def machine() -> str:
+    cpu = platform.processor() or "unknown cpu"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    return (
+        f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
+        f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} threads)"
+    )
+
+
+def provenance(argv: Sequence[str]) -> dict[str, str]:
+    cmd = (
+        "recon " + " ".join(shlex.quote(a) for a in argv[1:])
+        if argv and argv[0].endswith("recon")
+        else " ".join(shlex.quote(a) for a in argv)
+    )
+    return {
+        "commit": git_commit(),
+        "command": cmd,
+        "machine": machine(),
+        "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+    }
+
+
+def write_tables(
+    out_dir: str | os.PathLike[str],
+    stem: str,
+    title: str,
+    prov: dict[str, str],
+    columns: list[str],
+    rows: list[dict[str, Any]],
+    notes: str = "",
+    extra: dict[str, Any] | None = None,
+) -> list[Path]:
+    """Write ``stem.md``, ``stem.csv`` and ``stem.json`` atomically; return their paths."""
+    out = Path(out_dir)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    md = [
+        f"# {title}",
+        "",
+        f"- commit: `{prov['commit']}`",
+        f"- command: `{prov['command']}`",
+        f"- machine: {prov['machine']}",
+        f"- date: {prov['date']}",
+        "",
+    ]
+    md.append("| " + " | ".join(columns) + " |")
+    md.append("|" + "---|" * len(columns))
+    for r in rows:
+        md.append("| " + " | ".join(_fmt(r.get(c)) for c in columns) + " |")
+    if notes:
+        md += ["", notes.strip()]
+    paths = [out / f"{stem}.md", out / f"{stem}.csv", out / f"{stem}.json"]
+    write_text_atomic(paths[0], "\n".join(md) + "\n")
+    write_text_atomic(paths[1], buf.getvalue())
+    write_json_atomic(
+        paths[2], {"title": title, "provenance": prov, "columns": columns, "rows": rows, **(extra or {})}
+    )
+    return paths
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3g}" if abs(v) < 1000 else f"{v:,.0f}"
+    return str(v)

@@ -60,7 +60,8 @@ class LatticeKernels:
         reach = torch.zeros(b, n, n, dtype=torch.float32, device=adj.device)
         reach[:, 1:, 0] = 1.0
         for rnd in range(n):
-            grown = torch.bmm(reach, adj).clamp_(max=1.0).mul_(self.keep).add_(reach).clamp_(max=1.0)
+            # reach + reach @ adj, capped at 1; row i never takes i itself, row 0 stays empty
+            grown = torch.baddbmm(reach, reach, adj).clamp_(max=1.0).mul_(self.keep)
             if rnd % 2 == 1 and torch.equal(grown, reach):
                 break
             reach = grown

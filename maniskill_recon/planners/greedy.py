@@ -17,7 +17,7 @@ from maniskill_recon.planners.beam import beam_search
 from maniskill_recon.planners.problem import SearchProblem, State, Step
 
 #: at most this many candidate moves get a lookahead per state (the rest are ranked by their order)
-LOOKAHEAD = 96
+LOOKAHEAD = 24
 
 
 def mobility(problem: SearchProblem, s: State) -> int:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 
-from maniskill_recon.model.orientation import orientation_from_faces
 from maniskill_recon.model.task import Plan, Task
 from maniskill_recon.planners.base import PlanResult
 
@@ -47,7 +46,3 @@ def print_result(task: Task, result: PlanResult, console: Console | None = None)
     console.print(
         f"planner {result.planner}: {moves}, {status}, {result.wall_s:.3f} s, {result.expanded} expansions"
     )
-    # sanity: the orientation strings of every move are valid (planners only emit proper rotations)
-    if result.plan is not None:
-        for m in result.plan.moves:
-            orientation_from_faces(m.faces)

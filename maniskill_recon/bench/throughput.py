@@ -11,6 +11,7 @@ SyncVectorEnv at the same N is printed side by side.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from collections.abc import Sequence
 
@@ -62,32 +63,44 @@ def _time_sync(n_envs: int, seconds: float, seed: int) -> float:
 def run_throughput_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
     seconds = 0.2 if args.quick else 3.0
     sizes = (1, 64) if args.quick else BATCH_SIZES
+    cores = os.cpu_count() or 1
+    thread_counts = sorted({1, cores})
+    default_threads = torch.get_num_threads()
     rows = []
-    for n in sizes:
-        sync = _time_sync(n, seconds, args.seed)
-        full = _time_batched(n, True, seconds, args.seed)
-        compact = _time_batched(n, False, seconds, args.seed)
-        row = {
-            "num_envs": n,
-            "sync_vector_env": sync,
-            "batched_full_mask": full,
-            "batched_move_mask": compact,
-            "ratio_full": full / sync,
-            "ratio_move_mask": compact / sync,
-        }
-        rows.append(row)
-        print(
-            f"N={n:5d}  SyncVectorEnv {sync:10.0f}/s  batched(full mask) {full:10.0f}/s ({full / sync:6.1f}x)"
-            f"  batched(move_mask) {compact:10.0f}/s ({compact / sync:6.1f}x)",
-            flush=True,
-        )
+    try:
+        for n in sizes:
+            for threads in thread_counts:
+                torch.set_num_threads(threads)
+                sync = _time_sync(n, seconds, args.seed)
+                full = _time_batched(n, True, seconds, args.seed)
+                compact = _time_batched(n, False, seconds, args.seed)
+                rows.append(
+                    {
+                        "num_envs": n,
+                        "torch_threads": threads,
+                        "sync_vector_env": sync,
+                        "batched_full_mask": full,
+                        "batched_move_mask": compact,
+                        "ratio_full": full / sync,
+                        "ratio_move_mask": compact / sync,
+                    }
+                )
+                print(
+                    f"N={n:5d} threads={threads}  SyncVectorEnv {sync:9.0f}/s  batched(full) {full:9.0f}/s"
+                    f" ({full / sync:6.1f}x)  batched(move_mask) {compact:9.0f}/s ({compact / sync:6.1f}x)",
+                    flush=True,
+                )
+    finally:
+        torch.set_num_threads(default_threads)
     if args.quick:
         return 0
     prov = provenance(argv)
     notes = (
         "Masked env-steps/s (env steps times envs per second of step() time) on the default 16-module task; "
-        "random legal actions; same process and run for all columns. ratio = batched / SyncVectorEnv at the "
-        f"same N. torch threads: {torch.get_num_threads()}. Targets: >= 100x at N = 1024 and >= 1e5 steps/s."
+        "random legal actions; all columns of a row measured in the same process, one after the other. "
+        "ratio = batched / SyncVectorEnv at the same N and thread count. Targets: >= 100x at N = 1024 and "
+        ">= 1e5 steps/s. torch's OpenMP threads spin-wait: when another process loads the cores, the "
+        "2-thread rows collapse while 1 thread stays steady, so both are reported."
     )
     write_tables(
         args.out_dir,
@@ -96,6 +109,7 @@ def run_throughput_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
         prov,
         [
             "num_envs",
+            "torch_threads",
             "sync_vector_env",
             "batched_full_mask",
             "batched_move_mask",

@@ -10,8 +10,9 @@ import json
 import os
 import tempfile
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.lattice import ORIGIN, Cell, is_connected
@@ -24,6 +25,7 @@ TASK_FORMAT = "recon-task/1"
 PLAN_FORMAT = "recon-plan/1"
 #: Coordinates beyond this are refused as absurd (a connected structure of n modules spans < n cells).
 MAX_COORD = 1 << 20
+T = TypeVar("T")
 
 
 def _is_int(value: object) -> bool:
@@ -183,20 +185,22 @@ def read_json(path: str | os.PathLike[str]) -> object:
         raise ReconError(f"{p}: invalid JSON at line {err.lineno} column {err.colno}: {err.msg}") from None
 
 
-def load_task(path: str | os.PathLike[str]) -> Task:
+def _load(path: str | os.PathLike[str], parse: Callable[[object], T]) -> T:
     data = read_json(path)
     try:
-        return task_from_dict(data)
+        return parse(data)
     except ReconError as err:
         raise ReconError(f"{path}: {err}") from None
+
+
+def load_task(path: str | os.PathLike[str]) -> Task:
+    """Read and validate a ``recon-task/1`` file."""
+    return _load(path, task_from_dict)
 
 
 def load_plan(path: str | os.PathLike[str]) -> Plan:
-    data = read_json(path)
-    try:
-        return plan_from_dict(data)
-    except ReconError as err:
-        raise ReconError(f"{path}: {err}") from None
+    """Read a ``recon-plan/1`` file (move legality is checked by :func:`~.checker.check_plan`)."""
+    return _load(path, plan_from_dict)
 
 
 def dumps(data: object) -> str:

@@ -200,3 +200,30 @@ def test_type_indices_are_relational_only():
     for i, t in enumerate(task.initial.types):
         for e, entry in enumerate(task.target.entries):
             assert same[i, e] == (t == entry.type) and names[obs["types"][i]] == t
+
+
+def test_scrambled_episodes_never_start_solved():
+    base = bundled_task("example-L4")
+    venv = BatchedSpacecraftReconfigEnv(num_envs=512, tasks=ScrambleSource(base, 1, 2), seed=0)
+    _, info = venv.reset(seed=0)
+    assert int(info["lower_bound"].min()) >= 1
+    source = ScrambleSource(base, 1, 1)
+    rng = np.random.default_rng(0)
+    assert all(source.sample(rng).lower_bound() >= 1 for _ in range(200))
+
+
+def test_reset_refuses_a_task_of_another_size():
+    env = SpacecraftReconfigEnv(tasks=bundled_task("tee8"))
+    with pytest.raises(ValueError, match="has 4 modules; this env has 8"):
+        env.reset(options={"task": bundled_task("example-L4")})
+
+
+def test_final_obs_holds_the_finished_episode():
+    venv = BatchedSpacecraftReconfigEnv(num_envs=2, tasks=bundled_task("tee8"), max_steps=1, seed=0)
+    venv.reset()
+    a = venv.move_masks().flatten(1).float().argmax(1) * 24
+    obs, _, _, trunc, info = venv.step(a)
+    assert trunc.all()
+    final = info["final_obs"]
+    assert set(final) >= {"cells", "orientations", "types", "target_cells", "satisfied"}
+    assert not torch.equal(final["cells"], obs["cells"])

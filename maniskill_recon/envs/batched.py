@@ -4,7 +4,7 @@ Same task, observation, action layout, reward and episode rules as :class:`.sing
 (see its docstring), on a CPU or CUDA device. Observations, rewards and flags are torch tensors with
 a leading batch dimension. Episodes auto-reset in the same step (gymnasium's ``SAME_STEP`` mode): the
 returned observation of a finished env is the first of its next episode, and ``info["final_obs"]``
-(with mask ``info["_final_obs"]``) holds the last state of the finished one.
+(with mask ``info["_final_obs"]``) holds the last observation of the finished one (without masks).
 
 With ``full_mask=False`` the observation carries ``move_mask`` (B, N*N*6) instead of the flat
 ``action_mask`` (B, N*N*144): the same information (legality never depends on the orientation)
@@ -139,19 +139,29 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         self._refresh(ids)
 
     def _scramble(self, ids: torch.Tensor) -> None:
-        """The scramble generator on the device: a batched random walk of per-env random depth."""
+        """The scramble generator on the device: a batched random walk of per-env random depth.
+
+        A walk that ends on the target (it can pass through it) takes further random moves, so that
+        no episode starts solved unless its depth is 0.
+        """
         lo, hi = self.source.min_depth, self.source.max_depth  # type: ignore[attr-defined]
         depth = torch.randint(lo, hi + 1, (ids.numel(),), generator=self.generator, device=self.device)
         for t in range(hi):
-            active = ids[depth > t]
-            if active.numel() == 0:
+            self._random_moves(ids[depth > t])
+        for _ in range(4 * self.n):
+            solved = self._satisfied(ids).all(-1) & (depth > 0)
+            if not solved.any():
                 break
-            legal = self.k.move_mask(self.cells[active], self.orient[active]).flatten(1)
-            choice = torch.multinomial(legal.to(torch.float32), 1, generator=self.generator).squeeze(1)
-            o = torch.randint(
-                NUM_ORIENTATIONS, (active.numel(),), generator=self.generator, device=self.device
-            )
-            self._apply(active, choice * NUM_ORIENTATIONS + o)
+            self._random_moves(ids[solved])
+
+    def _random_moves(self, ids: torch.Tensor) -> None:
+        """One uniformly random legal (i, j, k) with a random orientation, for each env in ``ids``."""
+        if ids.numel() == 0:
+            return
+        legal = self.k.move_mask(self.cells[ids], self.orient[ids]).flatten(1)
+        choice = torch.multinomial(legal.to(torch.float32), 1, generator=self.generator).squeeze(1)
+        o = torch.randint(NUM_ORIENTATIONS, (ids.numel(),), generator=self.generator, device=self.device)
+        self._apply(ids, choice * NUM_ORIENTATIONS + o)
 
     def _apply(self, ids: torch.Tensor, actions: torch.Tensor) -> None:
         """Apply legal actions to envs ``ids`` (no legality check here)."""
@@ -202,11 +212,7 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         done = terminated | truncated
         info = self._info(~legal)
         if done.any():
-            info["final_obs"] = {
-                "cells": self.cells.clone(),
-                "orientations": self.orient.clone(),
-                "satisfied": self._sat.clone(),
-            }
+            info["final_obs"] = {k: v for k, v in self._obs(with_mask=False).items()}
             info["_final_obs"] = done
             info["final_lower_bound"] = lb
             self._reset_ids(done.nonzero().flatten())
@@ -223,7 +229,7 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         """(B, N, N, 6) bool legality of (i, j, k) for any orientation."""
         return self._mask
 
-    def _obs(self) -> dict[str, torch.Tensor]:
+    def _obs(self, with_mask: bool = True) -> dict[str, torch.Tensor]:
         obs = {
             "cells": self.cells.clone(),
             "orientations": self.orient.clone(),
@@ -233,6 +239,8 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
             "target_orientations": self.t_orient.clone(),
             "satisfied": self._sat.clone(),
         }
+        if not with_mask:
+            return obs
         if self.full_mask:
             obs["action_mask"] = self.action_masks()
         else:

@@ -78,6 +78,8 @@ class SpacecraftReconfigEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         task = (options or {}).get("task")
+        if task is not None and task.num_modules != self.n:
+            raise ValueError(f"task {task.name!r} has {task.num_modules} modules; this env has {self.n}")
         self.task = task if task is not None else self.source.sample(self.np_random)
         self.config = self.task.initial
         self.steps = 0

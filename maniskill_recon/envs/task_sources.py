@@ -15,7 +15,7 @@ import numpy as np
 
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.files import load_task
-from maniskill_recon.model.generators import scramble
+from maniskill_recon.model.generators import random_legal_move, scramble
 from maniskill_recon.model.task import Task
 
 
@@ -56,7 +56,8 @@ class TaskList(TaskSource):
 class ScrambleSource(TaskSource):
     """The paper's generator: the target of ``base`` scrambled by ``depth`` random legal moves.
 
-    ``depth`` is drawn uniformly from ``[min_depth, max_depth]`` for every episode.
+    ``depth`` is drawn uniformly from ``[min_depth, max_depth]`` for every episode; a walk that ends on
+    the target takes further moves, so an episode never starts solved unless its depth is 0.
     """
 
     def __init__(self, base: Task, min_depth: int = 1, max_depth: int = 8) -> None:
@@ -71,9 +72,13 @@ class ScrambleSource(TaskSource):
 
     def sample(self, rng: np.random.Generator) -> Task:
         depth = int(rng.integers(self.min_depth, self.max_depth + 1))
-        return scramble(
+        task = scramble(
             self.base, self.base.initial.types, depth, rng, name=f"{self.base.name}-scramble{depth}"
         )
+        config = task.initial
+        while depth > 0 and task.target.is_reached(config):  # a walk can end on the target: keep walking
+            config = config.apply_unchecked(random_legal_move(config, rng))
+        return Task(task.name, config, task.target)
 
 
 def as_task_source(spec: TaskSource | Task | Sequence[Task] | str | os.PathLike[str]) -> TaskSource:

@@ -5,8 +5,8 @@ Suites (all seeded, so every planner sees the same tasks):
 - ``reshape16`` / ``reshape32`` / ``reshape64``: random connected initial and target structures
 
 Per task and planner: solved, moves, LB, proven optimum (when any planner proves one), wall time.
-Results go to a resumable log (``<out>/.planning-runs.jsonl``, keyed by task and planner), so an
-interrupted run continues where it stopped.
+Results go to a resumable log (``<out>/.planning-runs.jsonl``, keyed by commit, task, planner and time
+limit), so an interrupted run of the same code continues where it stopped.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from maniskill_recon.assets import default_task
-from maniskill_recon.bench.provenance import provenance, write_tables
+from maniskill_recon.bench.provenance import git_commit, provenance, write_tables
 from maniskill_recon.model.checker import check_plan
 from maniskill_recon.model.files import dumps, task_to_dict
 from maniskill_recon.model.generators import random_task, scramble
@@ -62,11 +62,13 @@ def run_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
         all_suites = {k: v[:1] for k, v in all_suites.items() if k in ("scramble16-d4", "reshape16")}
     out_dir = Path(args.out_dir)
     log_path = out_dir / ".planning-runs.jsonl"
+    commit = git_commit()
     done: dict[tuple[str, str, float], dict] = {}
     if log_path.exists() and not args.quick:
         for line in log_path.read_text().splitlines():
             r = json.loads(line)
-            done[(r["task_hash"], r["planner"], r["time_limit"])] = r
+            if r.get("commit") == commit:  # results of other code are never reused
+                done[(r["task_hash"], r["planner"], r["time_limit"])] = r
     records = []
     jobs = [(s, t, p) for s, ts in all_suites.items() for t in ts for p in planners]
     log = None if args.quick else open(log_path, "a", encoding="utf-8")  # noqa: SIM115

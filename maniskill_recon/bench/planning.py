@@ -81,6 +81,7 @@ def run_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
                 res = plan(task, name, time_limit=args.time_limit, seed=args.seed)
                 ok = res.plan is not None and check_plan(task, res.plan).ok
                 rec = {
+                    "commit": commit,
                     "task_hash": key[0],
                     "planner": name,
                     "time_limit": key[2],

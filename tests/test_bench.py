@@ -1,0 +1,53 @@
+import json
+
+from maniskill_recon.bench.planning import summarise
+from maniskill_recon.bench.provenance import provenance, write_tables
+from maniskill_recon.cli import main
+
+
+def _rec(task, planner, moves, lb, optimal, wall, solved=True):
+    return {
+        "suite": "s",
+        "task_hash": task,
+        "planner": planner,
+        "moves": moves,
+        "lb": lb,
+        "optimal": optimal,
+        "solved": solved,
+        "wall_s": wall,
+    }
+
+
+def test_summary_values():
+    records = [
+        _rec("a", "p", 10, 10, True, 1.0),
+        _rec("b", "p", 12, 10, False, 3.0),
+        _rec("a", "q", 11, 10, False, 2.0),
+        _rec("b", "q", None, 10, False, 5.0, solved=False),
+        _rec("b", "r", 11, 10, True, 1.0),
+    ]
+    rows = {r["planner"]: r for r in summarise(records, ["p", "q", "r"])}
+    assert rows["p"]["solved_pct"] == 100.0 and rows["q"]["solved_pct"] == 50.0
+    assert rows["p"]["moves_per_lb"] == 1.1  # (1.0 + 1.2) / 2
+    assert rows["p"]["opt_known"] == 2  # a: 10 proven by p, b: 11 proven by r
+    assert rows["p"]["gap_to_opt_pct"] == round((0 + 1 / 11 * 100) / 2, 2)
+    assert rows["q"]["gap_to_opt_pct"] == 10.0 and rows["p"]["proven_optimal_pct"] == 50.0
+    assert rows["p"]["wall_median_s"] == 2.0
+
+
+def test_tables_carry_provenance(tmp_path):
+    prov = provenance(["recon", "bench", "planning"])
+    assert prov["command"] == "recon bench planning" and prov["commit"] and "cores" in prov["machine"]
+    paths = write_tables(tmp_path, "x", "T", prov, ["a", "b"], [{"a": 1, "b": 2.5}], "note")
+    md = paths[0].read_text()
+    assert "commit:" in md and "| 1 | 2.5 |" in md
+    assert json.loads(paths[2].read_text())["rows"] == [{"a": 1, "b": 2.5}]
+    assert paths[1].read_text().splitlines() == ["a,b", "1,2.5"]
+
+
+def test_quick_benchmarks_run_and_write_nothing(tmp_path, capsys):
+    assert main(["bench", "planning", "--quick", "--out-dir", str(tmp_path)]) == 0
+    assert main(["bench", "throughput", "--quick", "--out-dir", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "reshape16" in out and "SyncVectorEnv" in out
+    assert list(tmp_path.iterdir()) == []

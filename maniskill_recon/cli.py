@@ -72,6 +72,12 @@ def build_parser() -> argparse.ArgumentParser:
     sg.add_argument("--depth", type=int, default=8, help="scramble depth")
     sg.add_argument("--seed", type=int, default=0)
     sg.add_argument("--out", required=True)
+
+    se = sub.add_parser("execute", help="play a plan in SAPIEN (walk, grasp, carry, dock each move)")
+    se.add_argument("task", help="recon-task/1 file")
+    se.add_argument("plan", help="recon-plan/1 file")
+    se.add_argument("--video", help="write an mp4 of the carries here")
+    se.add_argument("--report", help="write the execution report JSON here (atomically)")
     return p
 
 
@@ -166,12 +172,35 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_execute(args: argparse.Namespace) -> int:
+    from maniskill_recon.model.files import load_plan, load_task
+
+    task = load_task(args.task)
+    plan = load_plan(args.plan)
+    if plan.task != task.name:
+        raise ReconError(f"{args.plan}: the plan is for task {plan.task!r}, not {task.name!r}")
+    from maniskill_recon.sim.execute import execute_plan  # loads SAPIEN: only after the input is good
+
+    result = execute_plan(task, plan, video=args.video, report=args.report)
+    if result["failed_move"] is not None:
+        print(f"move {result['failed_move']}: {result['reason']}", file=sys.stderr)
+        return EXIT_BAD_PLAN
+    final = result["final"]
+    print(
+        f"{result['moves_done']} moves executed, walking {result['walking']} "
+        f"({result['totals']['walking_steps']} steps); max module error "
+        f"{final['max_pos_error_m'] * 1e3:.3f} mm, {final['max_angle_error_deg']:.3f} deg"
+    )
+    return EXIT_OK if result["success"] else EXIT_BAD_PLAN
+
+
 COMMANDS = {
     "plan": _cmd_plan,
     "check": _cmd_check,
     "demo": _cmd_demo,
     "bench": _cmd_bench,
     "generate": _cmd_generate,
+    "execute": _cmd_execute,
 }
 
 

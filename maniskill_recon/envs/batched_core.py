@@ -45,10 +45,13 @@ class LatticeKernels:
         return self.rot_faces[orient]
 
     def occupancy(self, cells: torch.Tensor, orient: torch.Tensor) -> torch.Tensor:
-        """(B, Nj, 6, Nm) bool: module m sits in the cell next to module j across j's local face k."""
+        """(B, Nm, Nj, 6) bool: module m sits in the cell next to module j across j's local face k.
+
+        Laid out with m first so that the mask (i, j, k) reads it contiguously.
+        """
         keys = self.keys(cells)
-        dest = keys[:, :, None] + self.dir_key[self.world_dirs(orient)]
-        return dest[:, :, :, None] == keys[:, None, None, :]
+        dest = keys[:, :, None] + self.dir_key[self.world_dirs(orient)]  # (B, Nj, 6)
+        return keys[:, :, None, None] == dest[:, None, :, :]
 
     def removable(self, adj: torch.Tensor) -> torch.Tensor:
         """(B, N) bool: the structure without module i is connected (never true for the anchor i = 0).
@@ -73,12 +76,12 @@ class LatticeKernels:
         Legal iff i is removable, i != j, and the destination next to j across k is empty or holds
         only i itself: ``count(j, k) == [i is there]``.
         """
-        occ = self.occupancy(cells, orient)  # (B, Nj, 6, Nm)
-        adj = occ.sum(2, dtype=torch.float32)  # (B, Nj, Nm): faces are distinct, so 0/1
+        occ = self.occupancy(cells, orient)  # (B, Nm, Nj, 6)
+        adj = occ.sum(-1, dtype=torch.float32)  # (B, Nm, Nj): faces are distinct, so 0/1; symmetric
         rem = self.removable(adj)
-        count = occ.sum(-1, dtype=torch.uint8)  # (B, Nj, 6)
+        count = occ.sum(1, dtype=torch.uint8)  # (B, Nj, 6)
         allowed = rem[:, :, None, None] & self.not_eye[None, :, :, None]  # (B, Ni, Nj, 1)
-        return torch.logical_and(count[:, None] == occ.permute(0, 3, 1, 2), allowed)
+        return torch.logical_and(count[:, None] == occ, allowed)
 
     def adjacency(self, cells: torch.Tensor) -> torch.Tensor:
         """(B, N, N) bool face-adjacency (for tests and analysis; the mask derives it from occupancy)."""

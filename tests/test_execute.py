@@ -1,0 +1,168 @@
+"""Tests of the arm-aware feasibility predicate and of plan execution in SAPIEN (``recon execute``).
+
+Everything runs on the CPU (physx_cpu). The physical runs are small: the 3-move example-L4 plan
+(all executable, with walking between the bases) and the first two moves of tee8's best plan
+(the second is not executable).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from maniskill_recon.assets import bundled_task, default_task
+from maniskill_recon.cli import main
+from maniskill_recon.model import Move, Plan, Task
+from maniskill_recon.model.files import plan_to_dict, task_to_dict, write_json_atomic
+from maniskill_recon.motion.feasibility import count_executable, executable, node_of
+from maniskill_recon.planners import plan
+
+os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))
+pytestmark = pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning")  # ManiSkill + numpy 2
+
+MOVE_FIELDS = {
+    "index",
+    "success",
+    "reason",
+    "walk",
+    "sim_time_s",
+    "wall_time_s",
+    "max_tracking_error_rad",
+    "structure_contacts",
+    "foot_b_path_m",
+    "joint_travel_rad",
+    "module_pos_error_m",
+    "module_angle_error_deg",
+}
+
+
+def best_plan(task: Task) -> Plan:
+    result = plan(task, "best")
+    assert result.plan is not None
+    return result.plan
+
+
+@pytest.fixture(scope="module")
+def tee8_failing() -> tuple[Task, Plan]:
+    """tee8 and the first two moves of its best plan: move 0 executable, move 1 not."""
+    task = bundled_task("tee8")
+    return task, Plan(task.name, best_plan(task).moves[:2])
+
+
+# -- feasibility ----------------------------------------------------------------------------------
+def test_executable_agrees_with_plan_handling_on_the_default_task() -> None:
+    from maniskill_recon.sim.handling_plan import plan_handling
+
+    task = default_task()
+    moves = best_plan(task).moves[:3]
+    cfg = task.initial
+    ok, reason, det = executable(cfg, moves[0])
+    assert ok and reason == "ok" and det["base"] == plan_handling(cfg, moves[0]).base
+    base = det["base_node"]
+    assert base == node_of(cfg, det["base"]) and det["walk_steps"] == 0
+    cfg = cfg.apply(moves[0])
+    # Move 1 needs the arm to walk mid-carry: no single base face serves it, walking or not.
+    ok, reason, _ = executable(cfg, moves[1], base)
+    assert not ok and reason.startswith("no base face")
+    with pytest.raises(ValueError, match="no base face"):
+        plan_handling(cfg, moves[1])
+    cfg = cfg.apply(moves[1])
+    ok, reason, det = executable(cfg, moves[2], base)
+    assert ok and det["base"] == plan_handling(cfg, moves[2]).base
+    assert det["walk"][0] == base and det["walk"][-1] == det["base_node"]
+    assert det["walk_steps"] == len(det["walk"]) - 1 >= 1
+
+
+def test_executable_reports_illegal_moves() -> None:
+    ok, reason, _ = executable(default_task().initial, Move.make(0, 1, 0, 0))
+    assert not ok and reason == "illegal move: module 0 is the anchor and never moves"
+
+
+def test_count_executable_with_walking() -> None:
+    task = bundled_task("example-L4")
+    counts = count_executable(task, best_plan(task))
+    assert counts["moves"] == counts["executable"] == 3
+    assert counts["walking_steps"] == sum(m["walk_steps"] for m in counts["per_move"]) >= 1
+    task, failing = bundled_task("tee8"), Plan("tee8", best_plan(bundled_task("tee8")).moves[:2])
+    counts = count_executable(task, failing)
+    assert [m["executable"] for m in counts["per_move"]] == [True, False]
+
+
+# -- execution ------------------------------------------------------------------------------------
+def test_role_swap_rerooting_keeps_the_arm_shape() -> None:
+    from maniskill_recon.kinematics import fk
+    from maniskill_recon.motion import face_frame, joint_positions
+    from maniskill_recon.sim.execute import reroot
+
+    root = face_frame((0, 0, 0), 4)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        q = rng.uniform(-2.5, 2.5, 5)
+        foot_b = root @ fk(q)
+        q2 = reroot(q, root, foot_b)
+        # The same joints in reverse order, and the old root is the reversed chain's foot.
+        J = joint_positions(q) @ root[:3, :3].T + root[:3, 3]
+        J2 = joint_positions(q2) @ foot_b[:3, :3].T + foot_b[:3, 3]
+        np.testing.assert_allclose(J2[::-1], J, atol=1e-6)
+        np.testing.assert_allclose(foot_b @ fk(q2), root, atol=1e-6)
+
+
+def test_cli_executes_a_plan_and_docks_every_module(tmp_path: Path) -> None:
+    task = bundled_task("example-L4")
+    task_file, plan_file, report = tmp_path / "t.json", tmp_path / "p.json", tmp_path / "r.json"
+    write_json_atomic(task_file, task_to_dict(task))
+    write_json_atomic(plan_file, plan_to_dict(best_plan(task)))
+    assert main(["execute", str(task_file), str(plan_file), "--report", str(report)]) == 0
+    out = json.loads(report.read_text())
+    assert out["success"] and out["walking"] == "kinematic" and out["moves_done"] == 3
+    assert out["failed_move"] is None and out["totals"]["walking_steps"] >= 1
+    for m in out["moves"]:
+        assert set(m) >= MOVE_FIELDS and m["success"]
+        assert m["module_pos_error_m"] <= 2e-3 and m["module_angle_error_deg"] <= 0.5
+        assert m["structure_contacts"]["steps"] == 0  # the planned carries touch nothing
+        assert m["max_tracking_error_rad"] < 0.05
+        assert m["walk"]["collision_samples"] == 0  # lifted swings clear the structure (chain model)
+    final = out["final"]
+    assert final["target_reached"] and final["within_tolerance"]
+    assert final["max_pos_error_m"] <= 2e-3 and final["max_angle_error_deg"] <= 0.5
+
+
+def test_a_non_executable_move_stops_and_leaves_the_structure(
+    tee8_failing: tuple[Task, Plan], tmp_path: Path
+) -> None:
+    from maniskill_recon.sim.execute import execute_plan
+
+    task, failing = tee8_failing
+    video = tmp_path / "v.mp4"
+    out = execute_plan(task, failing, video=video)
+    assert not out["success"] and out["failed_move"] == 1 and out["moves_done"] == 1
+    assert out["reason"].startswith("no base face") and out["moves"][1]["reason"] == out["reason"]
+    after = task.initial.apply(failing.moves[0])
+    rows = out["final"]["structure"]
+    assert [r["cell"] for r in rows] == [list(c) for c in after.cells]  # move 0 done, move 1 not
+    assert max(r["pos_error_m"] for r in rows) < 1e-6
+    assert max(r["angle_error_deg"] for r in rows) < 1e-3
+    assert video.stat().st_size > 1000
+
+
+def test_cli_exit_codes_for_a_failing_move_and_bad_input(
+    tee8_failing: tuple[Task, Plan], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    task, failing = tee8_failing
+    # The state right before the failing move as its own task: exit 1 without simulating anything.
+    start = Task("tee8-mid", task.initial.apply(failing.moves[0]), task.target)
+    task_file, plan_file = tmp_path / "t.json", tmp_path / "p.json"
+    write_json_atomic(task_file, task_to_dict(start))
+    write_json_atomic(plan_file, plan_to_dict(Plan(start.name, failing.moves[1:])))
+    assert main(["execute", str(task_file), str(plan_file)]) == 1
+    assert "move 0: no base face" in capsys.readouterr().err
+    other = tmp_path / "other.json"
+    write_json_atomic(other, plan_to_dict(Plan("someone-else", failing.moves[1:])))
+    assert main(["execute", str(task_file), str(other)]) == 2
+    assert main(["execute", str(tmp_path / "missing.json"), str(plan_file)]) == 2
+    assert not np.any([p.name.endswith(".tmp") for p in tmp_path.iterdir()])

@@ -103,6 +103,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--n", type=int, default=10_000, help="random reachable poses")
     parser.add_argument("--n-sapien", type=int, default=500, help="subsample for SAPIEN's CLIK")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out-dir", help="also write kinematics.{md,csv,json} with provenance here")
     args = parser.parse_args(argv)
 
     rng = np.random.default_rng(args.seed)
@@ -143,6 +144,54 @@ def main(argv: list[str] | None = None) -> None:
             f" x{r['single_s'] * cf['batch_pose_s']:.0f} vs batched; max pos err"
             f" x{r['pos_err'] / max(cf['pos_err'], 1e-300):.1e} (median {r['pos_err_med']:.1e} m)"
         )
+
+    if args.out_dir:
+        write_leaderboard(args.out_dir, rows, cf, sp, argv)
+
+
+def write_leaderboard(out_dir: str, rows: list, cf: dict, sp: dict, argv: list[str] | None) -> None:
+    import sys
+
+    from maniskill_recon.bench.provenance import provenance, write_tables
+
+    table = [
+        {
+            "method": label,
+            "solved_pct": 100 * r["solved"],
+            "in_limits_pct": 100 * r["in_limits"],
+            "max_pos_err_m": r["pos_err"],
+            "max_rot_err_rad": r["rot_err"],
+            "us_per_pose": sec * 1e6,
+            "poses_per_s": 1.0 / sec,
+        }
+        for label, r, sec in rows
+    ]
+    ratios = {
+        name: {"vs_single": r["single_s"] / cf["single_s"], "vs_batched": r["single_s"] * cf["batch_pose_s"]}
+        for name, r in sp.items()
+    }
+    notes = (
+        "Random reachable poses T = fk(q), q uniform in the joint limits. Closed form: every branch checked "
+        "(FK(IK(T)) against T). SAPIEN: PinocchioModel.compute_inverse_kinematics on a subsample, from q = 0 "
+        "(cold) or from the true q plus 0.2 rad noise (warm). Time ratios SAPIEN / closed form: "
+        + "; ".join(
+            f"{k}: x{v['vs_single']:.1f} per single call, x{v['vs_batched']:.0f} per batched pose"
+            for k, v in ratios.items()
+        )
+        + f". Closed form returns {cf['branches']:.2f} solutions per pose on average."
+    )
+    rest = sys.argv[1:] if argv is None else argv
+    argv_full = ["python", "-m", "maniskill_recon.kinematics.bench_ik", *rest]
+    write_tables(
+        out_dir,
+        "kinematics",
+        "walker5 inverse kinematics",
+        provenance(argv_full),
+        list(table[0]),
+        table,
+        notes,
+        {"ratios": ratios},
+    )
 
 
 if __name__ == "__main__":

@@ -1,0 +1,248 @@
+"""Masked PPO for ``SpacecraftReconfig-v1`` on the natively batched torch env, one readable script.
+
+CleanRL-style PPO (clipped surrogate, GAE, minibatch epochs, value and entropy terms, advantage
+normalisation, linear learning-rate annealing) with the same goal-conditioned masked network as A3C
+(:class:`~maniskill_recon.policies.network.SequencePolicy`): illegal moves get probability 0 from the
+env's ``move_mask``; log-probabilities and entropies use the factorised policy p(i,j,k) p(o|i,j,k).
+
+Why hand-written instead of sb3-contrib's ``MaskablePPO``: that needs numpy ``Dict`` observations
+(a GPU/torch batched env would be copied to numpy and back every step) and a flat mask of N*N*144
+booleans per step (36,864 per step for 16 modules, rebuilt into a distribution over all of them),
+which is slow here; this script keeps everything in torch and never builds the flat logits.
+
+Options: ``--init`` starts from an IL checkpoint (``baselines/il.py``), ``--gail`` adds the IL
+discriminator's reward ``-log(1 - D)``; ``--resume`` continues a run from its checkpoint.
+Deterministic for a seed on CPU.
+
+    python baselines/ppo.py --task example-L4 --scramble-max 2 --init runs/il/policy.safetensors
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import tyro
+
+from maniskill_recon.policies.checkpoint import load_checkpoint
+from maniskill_recon.policies.expert import take_obs
+from maniskill_recon.policies.network import NetConfig, SequencePolicy
+from maniskill_recon.policies.rollout import (
+    EpisodeTracker,
+    collect_rollout,
+    evaluate_policy,
+    gae,
+    gail_reward_fn,
+    load_discriminator,
+    load_init,
+    load_training_state,
+    make_env,
+    make_source,
+    save_training_state,
+    seed_everything,
+    set_torch_threads,
+    write_json,
+)
+
+
+@dataclass
+class Args:
+    exp_name: str = "ppo"
+    """name of the run: logs and checkpoints go to ``runs/{exp_name}`` unless ``--run-dir`` is given"""
+    run_dir: str | None = None
+    """folder for TensorBoard logs, checkpoints and ``summary.json``"""
+    seed: int = 1
+    """seed of the network initialisation, the envs, the sampling and the minibatches"""
+    torch_threads: int = 1
+    """intra-op threads (0 = torch default); 1 is fastest for these small tensors"""
+    task: str = "default16"
+    """bundled task name (or task file / folder) whose target the episodes reach"""
+    scramble_min: int = 1
+    """fewest random moves of a scrambled start (with ``scramble_max > 0``)"""
+    scramble_max: int = 8
+    """most random moves of a scrambled start; 0 = start from the task's own initial configuration"""
+    max_episode_steps: int | None = None
+    """episode step limit (default 4 N)"""
+    total_steps: int = 2_000_000
+    """env-step budget"""
+    num_envs: int = 32
+    """batched envs"""
+    num_steps: int = 24
+    """rollout length per env and update"""
+    learning_rate: float = 3e-4
+    """Adam learning rate"""
+    anneal_lr: bool = True
+    """anneal the learning rate linearly to 0 over ``total_steps``"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    num_minibatches: int = 4
+    """minibatches per epoch"""
+    update_epochs: int = 4
+    """epochs over each rollout"""
+    norm_adv: bool = True
+    """normalise advantages per minibatch"""
+    clip_coef: float = 0.2
+    """surrogate clipping"""
+    ent_coef: float = 0.01
+    """entropy bonus weight"""
+    vf_coef: float = 0.5
+    """value loss weight"""
+    max_grad_norm: float = 0.5
+    """gradient clipping"""
+    target_kl: float | None = None
+    """stop an update's epochs early above this approximate KL"""
+    init: str | None = None
+    """IL policy checkpoint to start from (``baselines/il.py`` writes ``policy.safetensors``)"""
+    gail: bool = False
+    """add the GAIL reward -log(1 - D(s, a)) of the IL discriminator to the env reward"""
+    disc: str | None = None
+    """discriminator checkpoint for ``--gail`` (default: ``discriminator.safetensors`` beside ``--init``)"""
+    gail_coef: float = 0.1
+    """weight of the GAIL reward"""
+    dim: int = 32
+    """network width (ignored with ``--init``/``--resume``: the checkpoint's config is used)"""
+    eval_interval: int = 100_000
+    """evaluate greedily and checkpoint every this many env steps"""
+    eval_episodes: int = 64
+    """greedy evaluation episodes (fixed seed, same tasks every time)"""
+    resume: bool = False
+    """continue from ``run_dir``'s checkpoint (weights, optimiser state, step counter)"""
+    progress: bool = True
+    """show a progress bar"""
+    track: bool = True
+    """write TensorBoard logs"""
+
+
+def main(args: Args) -> dict[str, Any]:
+    set_torch_threads(args.torch_threads)
+    seed_everything(args.seed)
+    run_dir = Path(args.run_dir or Path("runs") / args.exp_name)
+    source = make_source(args.task, args.scramble_min, args.scramble_max)
+    if args.resume:
+        agent = load_checkpoint(run_dir / "policy.safetensors")[0].train()
+    else:
+        agent = load_init(args.init) if args.init else SequencePolicy(NetConfig(dim=args.dim)).train()
+    opt = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+    step = load_training_state(run_dir, agent, opt) if args.resume else 0
+    start_step = step
+    reward_fn = None
+    if args.gail:
+        disc = args.disc or (str(Path(args.init).with_name("discriminator.safetensors")) if args.init
+                             else None)
+        if disc is None:
+            raise SystemExit("--gail needs --disc, or an --init checkpoint with discriminator.safetensors "
+                             "beside it")
+        reward_fn = gail_reward_fn(load_discriminator(disc), args.gail_coef)
+    # a resumed run draws fresh episodes and samples (seeded by the step), still deterministic
+    run_seed = args.seed + step
+    env = make_env(source, args.num_envs, run_seed, args.max_episode_steps)
+    obs, _ = env.reset(seed=run_seed)
+    gen = torch.Generator().manual_seed(run_seed)
+    tracker = EpisodeTracker(args.num_envs)
+    batch = args.num_envs * args.num_steps
+    mb_size = batch // args.num_minibatches
+
+    writer = None
+    if args.track:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(run_dir))
+        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" +
+                        "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+    from tqdm import tqdm
+
+    pbar = tqdm(total=args.total_steps, initial=step, disable=not args.progress, desc="ppo")
+    history: list[dict[str, float]] = []
+
+    def evaluate_and_save() -> dict[str, float]:
+        result = evaluate_policy(agent, source, args.eval_episodes, max_steps=args.max_episode_steps)
+        result["step"] = step
+        history.append(result)
+        if writer:
+            for k, v in result.items():
+                writer.add_scalar(f"eval/{k}", v, step)
+        save_training_state(run_dir, agent, opt, step, {"algo": "ppo", "task": args.task, "eval": result})
+        pbar.set_postfix(success=f"{result['success_rate']:.2f}")
+        return result
+
+    t0 = time.time()
+    next_eval = (step // args.eval_interval + 1) * args.eval_interval
+    while step < args.total_steps:
+        if args.anneal_lr:
+            opt.param_groups[0]["lr"] = args.learning_rate * max(1.0 - step / args.total_steps, 0.0)
+        agent.eval()
+        ro = collect_rollout(agent, env, obs, args.num_steps, args.gamma, gen, reward_fn=reward_fn,
+                             tracker=tracker)
+        obs = ro.last_obs
+        step += batch
+        pbar.update(batch)
+        with torch.no_grad():
+            advantages, returns = gae(ro.rewards, ro.values, ro.dones, agent(obs).value, args.gamma,
+                                      args.gae_lambda)
+        b_actions, b_logp = ro.actions.flatten(), ro.log_probs.flatten()
+        b_adv, b_ret, b_val = advantages.flatten(), returns.flatten(), ro.values.flatten()
+        agent.train()
+        clipfracs, approx_kl = [], torch.zeros(())
+        for _ in range(args.update_epochs):
+            order = torch.randperm(batch, generator=gen)
+            for start in range(0, batch, mb_size):
+                idx = order[start:start + mb_size]
+                out = agent(take_obs(ro.obs, idx))
+                logp = SequencePolicy.log_prob(out, b_actions[idx])
+                logratio = logp - b_logp[idx]
+                ratio = logratio.exp()
+                with torch.no_grad():
+                    approx_kl = ((ratio - 1) - logratio).mean()
+                    clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
+                mb_adv = b_adv[idx]
+                if args.norm_adv and len(idx) > 1:
+                    mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+                pg_loss = torch.max(-mb_adv * ratio,
+                                    -mb_adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                v_loss = 0.5 * (out.value - b_ret[idx]).pow(2).mean()
+                entropy = SequencePolicy.entropy(out).mean()
+                loss = pg_loss - args.ent_coef * entropy + args.vf_coef * v_loss
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                opt.step()
+            if args.target_kl is not None and approx_kl > args.target_kl:
+                break
+        if writer:
+            var_y = b_ret.var()
+            explained = float("nan") if var_y == 0 else float(1 - (b_ret - b_val).var() / var_y)
+            for k, v in {"losses/policy_loss": pg_loss.item(), "losses/value_loss": v_loss.item(),
+                         "losses/entropy": entropy.item(), "losses/approx_kl": approx_kl.item(),
+                         "losses/clipfrac": sum(clipfracs) / len(clipfracs),
+                         "losses/explained_variance": explained,
+                         "charts/learning_rate": opt.param_groups[0]["lr"],
+                         "charts/SPS": (step - start_step) / max(time.time() - t0, 1e-9)}.items():
+                writer.add_scalar(k, v, step)
+            for ep in ro.episodes:
+                writer.add_scalar("charts/episodic_return", ep["return"], step)
+                writer.add_scalar("charts/episodic_length", ep["length"], step)
+                writer.add_scalar("charts/success", ep["success"], step)
+        if step >= next_eval:
+            next_eval = (step // args.eval_interval + 1) * args.eval_interval
+            evaluate_and_save()
+    wall = time.time() - t0
+    agent.eval()
+    final = history[-1] if history and history[-1]["step"] == step else evaluate_and_save()
+    pbar.close()
+    if writer:
+        writer.close()
+    summary = {"algo": "ppo", "start_step": start_step, "step": step, "final": final, "history": history,
+               "wall_s": wall, "steps_per_s": (step - start_step) / max(wall, 1e-9), "run_dir": str(run_dir)}
+    write_json(run_dir / "summary.json", summary)
+    return summary
+
+
+if __name__ == "__main__":
+    summary = main(tyro.cli(Args))
+    print({k: v for k, v in summary.items() if k != "history"}, file=sys.stderr)

@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     sd.add_argument("--time-limit", type=_positive, default=None)
 
     sb = sub.add_parser("bench", help="run benchmark suites and write leaderboard files")
-    sb.add_argument("suite", choices=["planning", "throughput"], help="which benchmark")
+    sb.add_argument("suite", choices=["planning", "throughput", "execution"], help="which benchmark")
     sb.add_argument("--out-dir", default="leaderboard", help="where the leaderboard files go")
     sb.add_argument("--planners", default="greedy,astar,beam,best", help="comma-separated planners")
     sb.add_argument("--time-limit", type=_positive, default=10.0, help="per-task limit in seconds")
@@ -140,6 +140,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from maniskill_recon.bench.planning import run_planning_bench
 
         return run_planning_bench(args, sys.argv)
+    if args.suite == "execution":
+        from maniskill_recon.bench.execution import run_execution_bench
+
+        return run_execution_bench(args, sys.argv)
     from maniskill_recon.bench.throughput import run_throughput_bench
 
     return run_throughput_bench(args, sys.argv)

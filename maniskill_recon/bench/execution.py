@@ -1,0 +1,171 @@
+"""``recon bench execution``: lattice plan vs arm-aware plan, and the arm-aware plan played in SAPIEN.
+
+1. The default task is planned with ``best`` (lattice moves only) and with ``arm_aware`` (only moves
+   walker5 can carry out from a base face it can walk to). For both: moves, LB, the plan's
+   executable moves (:func:`~maniskill_recon.motion.feasibility.count_executable`, base tracked),
+   walking steps and planning time.
+2. The arm-aware plan (or, when it stopped early, its executable partial plan) is executed with
+   :func:`~maniskill_recon.sim.execute.execute_plan` (no video): per move success, walking steps,
+   arm path length (foot_b's path in the carry, metres), sim time, wall time, max joint tracking
+   error, contacts with the structure, module pose errors; overall success, final pose errors and
+   the sim-time / wall-time ratio.
+
+Writes ``<out>/execution.{md,csv,json}``. ``--quick``: the 3-move example-L4 task, writes nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from collections.abc import Sequence
+from typing import Any
+
+from maniskill_recon.assets import bundled_task, default_task
+from maniskill_recon.bench.provenance import provenance, write_tables
+from maniskill_recon.model.checker import check_plan
+from maniskill_recon.model.files import plan_to_dict
+from maniskill_recon.model.task import Plan, Task
+from maniskill_recon.motion.feasibility import count_executable
+from maniskill_recon.planners import arm_aware as _arm_aware  # noqa: F401  (registers "arm_aware")
+from maniskill_recon.planners import plan
+
+PLANNERS = ("best", "arm_aware")
+COLUMNS = [
+    "row",
+    "planner",
+    "moves",
+    "lb",
+    "reaches_target",
+    "executable",
+    "walking_steps",
+    "plan_wall_s",
+    "success",
+    "arm_path_m",
+    "joint_travel_rad",
+    "sim_time_s",
+    "wall_time_s",
+    "sim_to_wall",
+    "max_tracking_error_rad",
+    "contact_steps",
+    "max_impulse",
+    "pos_error_mm",
+    "angle_error_deg",
+]
+
+
+def _plan_row(task: Task, name: str, time_limit: float, seed: int) -> tuple[dict[str, Any], Plan | None]:
+    res = plan(task, name, time_limit=time_limit, seed=seed)
+    p = res.plan if res.plan is not None else res.info.get("partial_plan")
+    counts = count_executable(task, p) if p is not None else None
+    row = dict(
+        row=f"plan {name}",
+        planner=name,
+        moves=None if p is None else len(p.moves),
+        lb=task.lower_bound(),
+        reaches_target=res.plan is not None and check_plan(task, res.plan).ok,
+        executable=None if counts is None else counts["executable"],
+        walking_steps=None if counts is None else counts["walking_steps"],
+        plan_wall_s=res.wall_s,
+    )
+    info = {k: v for k, v in res.info.items() if k != "partial_plan"}
+    row["info"] = info
+    return row, p
+
+
+def _exec_rows(report: dict[str, Any]) -> list[dict[str, Any]]:
+    rows = []
+    for m in report["moves"]:
+        contacts = m.get("structure_contacts", {})
+        rows.append(
+            dict(
+                row=f"move {m['index']}",
+                planner="arm_aware",
+                moves=1,
+                success=m["success"],
+                walking_steps=m.get("walk", {}).get("steps"),
+                arm_path_m=m.get("foot_b_path_m"),
+                joint_travel_rad=m.get("joint_travel_rad"),
+                sim_time_s=m.get("sim_time_s"),
+                wall_time_s=m.get("wall_time_s"),
+                max_tracking_error_rad=m.get("max_tracking_error_rad"),
+                contact_steps=contacts.get("steps"),
+                max_impulse=contacts.get("max_impulse"),
+                pos_error_mm=None if "module_pos_error_m" not in m else m["module_pos_error_m"] * 1e3,
+                angle_error_deg=m.get("module_angle_error_deg"),
+                reason=m.get("reason"),
+            )
+        )
+    tot, fin = report["totals"], report["final"]
+    done = [r for r in rows if r["sim_time_s"] is not None]
+
+    def mx(key: str) -> float | None:
+        vals = [r[key] for r in done if r[key] is not None]
+        return max(vals) if vals else None
+
+    rows.append(
+        dict(
+            row="execution total",
+            planner="arm_aware",
+            moves=report["moves_done"],
+            success=report["success"],
+            walking_steps=tot["walking_steps"],
+            arm_path_m=sum(r["arm_path_m"] or 0.0 for r in done),
+            joint_travel_rad=sum(r["joint_travel_rad"] or 0.0 for r in done),
+            sim_time_s=tot["sim_time_s"],
+            wall_time_s=tot["wall_time_s"],
+            sim_to_wall=tot["sim_to_wall"],
+            max_tracking_error_rad=mx("max_tracking_error_rad"),
+            contact_steps=sum(r["contact_steps"] or 0 for r in done),
+            max_impulse=mx("max_impulse"),
+            pos_error_mm=fin["max_pos_error_m"] * 1e3,
+            angle_error_deg=fin["max_angle_error_deg"],
+            reaches_target=fin["target_reached"],
+        )
+    )
+    return rows
+
+
+def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))  # SAPIEN wants one
+    from maniskill_recon.sim.execute import execute_plan  # lazy: loads SAPIEN
+
+    task = bundled_task("example-L4") if args.quick else default_task()
+    rows, plans = [], {}
+    for name in PLANNERS:
+        row, p = _plan_row(task, name, args.time_limit, args.seed)
+        rows.append(row)
+        plans[name] = p
+        print(
+            f"{name:9s} moves {row['moves']} (LB {row['lb']})  reaches target {row['reaches_target']}  "
+            f"executable {row['executable']}  walking {row['walking_steps']}  {row['plan_wall_s']:.1f} s"
+        )
+    report: dict[str, Any] | None = None
+    if plans["arm_aware"] is not None and plans["arm_aware"].moves:
+        report = execute_plan(task, plans["arm_aware"])
+        rows += _exec_rows(report)
+        t = report["totals"]
+        print(
+            f"executed {report['moves_done']}/{report['moves_total']} moves: success {report['success']}"
+            f"  walking {t['walking_steps']}  sim {t['sim_time_s']:.1f} s  wall {t['wall_time_s']:.1f} s"
+            f"  sim/wall {t['sim_to_wall']:.3f}" + (f"  ({report['reason']})" if report["reason"] else "")
+        )
+    if args.quick:
+        return 0
+    notes = (
+        f"Task {task.name}. 'plan' rows: the lattice plan of each planner (time limit {args.time_limit} s); "
+        "executable / walking_steps: count_executable replay with the arm's base tracked (a partial "
+        "arm_aware plan is counted when it stopped early; reaches_target is then false). 'move' rows: "
+        "the arm_aware plan executed in SAPIEN (carries physical, pd_joint_pos_vel; walking kinematic); "
+        "arm_path_m is foot_b's path length in the carry; sim_to_wall = simulated / wall-clock time "
+        "(one process, CPU physx)."
+    )
+    extra = {
+        "execution": report,
+        "plans": {k: None if v is None else plan_to_dict(v) for k, v in plans.items()},
+    }
+    write_tables(
+        args.out_dir, "execution", "Execution benchmark", provenance(argv), COLUMNS, rows, notes, extra
+    )
+    print(f"wrote {args.out_dir}/execution.md, .csv, .json")
+    return 0

@@ -1,0 +1,257 @@
+"""``arm_aware``: plans whose every move walker5 can carry out from a base face it can walk to.
+
+The lattice planners only know which moves are *legal*; this one emits a move only when
+:func:`~maniskill_recon.motion.feasibility.executable` says the arm can do it from a base face
+reachable on the surface map from where the arm stands (the base after the previous carry; the first
+carry may start anywhere), so the plan replays with base tracking exactly like
+:func:`~maniskill_recon.motion.feasibility.count_executable` and :func:`~maniskill_recon.sim.execute
+.execute_plan` do.
+
+Search: greedy over the canonical steps of :class:`SearchProblem`, class by class (LB -1, then 0,
+then +1). Within a class the candidates are ordered by a cheap score (short carries first, then
+destinations near the arm; 0 and +1 moves only when they bring a misplaced module closer to a free
+target cell of its type, or move a module out of a wrong target cell) and checked *lazily* in that
+order: feasibility checks cost ~0.1-1 s, so the first executable candidate is taken. Results are
+cached by (cells, orientations, move, base); a failure of the move itself (plan_handling found no
+base face at all) is cached for every base. Visited states are never re-entered.
+
+Fast path: the ``best`` lattice plan is replayed with base tracking first; its executable prefix is
+kept (for a small task it is often the whole plan, and then nothing else is searched).
+
+Cost reported in ``info``: ``carries`` (moves) and ``walking_steps``. When the target is not reached
+within the time limit (or every candidate was refused), ``plan`` is None and ``info`` says how far
+the search got (``partial_moves``, ``unsatisfied``, ``stopped``) and holds the partial plan.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from maniskill_recon.model.lattice import Cell
+from maniskill_recon.model.task import Plan, Task
+from maniskill_recon.motion.feasibility import executable
+from maniskill_recon.motion.surface_map import SurfaceMap
+from maniskill_recon.planners.base import Deadline, PlanResult, register
+from maniskill_recon.planners.best import best
+from maniskill_recon.planners.problem import SearchProblem, State, Step
+
+DEFAULT_TIME_LIMIT_S = 120.0
+#: share of the budget the fast path's lattice planner (``best``) may use
+FAST_SHARE = 0.1
+#: at most this many candidates of each LB class (-1, 0, +1) are checked per state
+CHECKS_PER_CLASS = {-1: 10, 0: 8, 1: 4}
+#: ... and in the wide pass that follows when none of those is executable
+WIDE_CHECKS_PER_CLASS = {-1: 40, 0: 40, 1: 20}
+#: LB-improving moves checked after a relay move (the lookahead)
+LOOKAHEAD = 6
+
+
+def _dist(a: Cell, b: Cell) -> float:
+    return math.dist(a, b)
+
+
+class _Feasibility:
+    """``executable`` with a cache keyed by (cells, orientations, move, base node)."""
+
+    def __init__(self) -> None:
+        self.cache: dict[tuple, tuple[bool, str, dict[str, Any]]] = {}
+        self.refused: dict[tuple, str] = {}  # (cells, orientations, move) -> reason, for any base
+        self.checks = self.hits = 0
+
+    def __call__(self, problem: SearchProblem, s: State, step: Step, base: int | None, smap) -> tuple:
+        move = problem.to_move(s, step)
+        k0 = (s.cells, s.orientations, move)
+        if k0 in self.refused:
+            self.hits += 1
+            return False, self.refused[k0], {}, move
+        key = (*k0, base)
+        if key in self.cache:
+            self.hits += 1
+            return (*self.cache[key], move)
+        self.checks += 1
+        ok, reason, det = executable(problem.configuration(s), move, base, smap)
+        self.cache[key] = (ok, reason, det)
+        if not ok and not reason.startswith(("no base face walkable", "the arm's base")):
+            self.refused[k0] = reason
+        return ok, reason, det, move
+
+
+def _open_targets(problem: SearchProblem, s: State) -> dict[int, list[Cell]]:
+    """Per type: the target cells not yet satisfied."""
+    sat = {c for i, c in enumerate(s.cells) if problem.satisfies(i, c, s.orientations[i])}
+    out: dict[int, list[Cell]] = {}
+    for cell, (t, _o) in problem.entry_at.items():
+        if cell not in sat:
+            out.setdefault(t, []).append(cell)
+    return out
+
+
+def _ordered(
+    problem: SearchProblem, s: State, steps: list[Step], delta: int, base_cell: Cell | None, wide: bool
+) -> list[Step]:
+    """Candidates of one class, most promising first (see the module docstring); ``wide`` appends
+    the 0/+1 moves that make no progress, shortest carry first."""
+
+    def carry(st: Step) -> tuple:
+        return (_dist(s.cells[st[0]], st[1]), 0.0 if base_cell is None else _dist(base_cell, st[1]))
+
+    if delta == -1:
+        return sorted(steps, key=carry)
+    targets = _open_targets(problem, s)
+    scored, rest = [], []
+    for st in steps:
+        i, cell = st[0], st[1]
+        open_t = [c for c in targets.get(problem.type_of[i], []) if c != s.cells[i]]
+        before = min((_dist(s.cells[i], c) for c in open_t), default=0.0)
+        after = min((_dist(cell, c) for c in open_t), default=0.0)
+        wrong = s.cells[i] in problem.entry_at and not problem.satisfies(i, s.cells[i], s.orientations[i])
+        if open_t and (after < before or (wrong and cell not in problem.entry_at)):
+            scored.append(((after - before, *carry(st)), st))
+        else:
+            rest.append((carry(st), st))
+    scored.sort(key=lambda x: x[0])
+    rest.sort(key=lambda x: x[0])
+    return [st for _, st in scored] + ([st for _, st in rest] if wide else [])
+
+
+def _replay_prefix(
+    problem: SearchProblem, plan: Plan, feas: _Feasibility, deadline: Deadline
+) -> tuple[list[tuple[Step, dict]], State, int | None]:
+    """The executable prefix of a lattice plan, replayed with base tracking."""
+    s, base, out = problem.initial, None, []
+    for move in plan.moves:
+        if deadline.expired():
+            break
+        step = _step_of(problem, s, move)
+        if step is None:
+            break
+        smap = SurfaceMap.build(problem.configuration(s)) if base is not None else None
+        ok, _reason, det, _m = feas(problem, s, step, base, smap)
+        if not ok:
+            break
+        out.append((step, det))
+        s, base = problem.apply(s, step), det["base_node"]
+    return out, s, base
+
+
+def _step_of(problem: SearchProblem, s: State, move) -> Step | None:
+    """The canonical step doing ``move`` in ``s`` (None when the move is not canonical)."""
+    config = problem.configuration(s)
+    i = config.ids.index(move.module)
+    if config.illegal_reason(move) is not None:
+        return None
+    after = config.apply(move)
+    cell, o = after.cells[i], after.orientations[i]
+    delta = (1 if problem.satisfies(i, s.cells[i], s.orientations[i]) else 0) - (
+        1 if problem.satisfies(i, cell, o) else 0
+    )
+    return (i, cell, o, delta)
+
+
+def _first_ok(
+    problem: SearchProblem,
+    s: State,
+    base: int | None,
+    seen: set,
+    feas: _Feasibility,
+    deadline: Deadline,
+    delta: int,
+    cap: int,
+    lookahead: bool,
+) -> tuple[Step, dict] | None:
+    """The first executable candidate of class ``delta`` (at most ``cap`` checked). With
+    ``lookahead`` a candidate counts only if an LB-improving move is executable right after it, so
+    relay moves (0, +1) lead somewhere instead of wandering."""
+    smap = SurfaceMap.build(problem.configuration(s)) if base is not None else None
+    if smap is not None and base not in smap.graph:
+        base, smap = None, None
+    base_cell = None if base is None else s.cells[base // 6]
+    cands = [st for st in problem.steps(problem.expand(s), delta) if problem.apply(s, st).key not in seen]
+    for st in _ordered(problem, s, cands, delta, base_cell, cap > CHECKS_PER_CLASS[delta])[:cap]:
+        if deadline.expired():
+            return None
+        ok, _reason, det, _move = feas(problem, s, st, base, smap)
+        if not ok:
+            continue
+        child = problem.apply(s, st)
+        if not lookahead or problem.is_goal(child):
+            return st, det
+        if _first_ok(
+            problem, child, det["base_node"], seen | {child.key}, feas, deadline, -1, LOOKAHEAD, False
+        ):
+            return st, det
+    return None
+
+
+def _pick(
+    problem: SearchProblem, s: State, base: int | None, seen: set, feas: _Feasibility, deadline: Deadline
+) -> tuple[Step, dict] | None:
+    """The first executable candidate: a capped pass over the classes, then a wider one."""
+    for caps in (CHECKS_PER_CLASS, WIDE_CHECKS_PER_CLASS):
+        for delta in (-1, 0, 1):
+            got = _first_ok(problem, s, base, seen, feas, deadline, delta, caps[delta], delta != -1)
+            if got is not None or deadline.expired():
+                return got
+    return None
+
+
+@register("arm_aware")
+def arm_aware(task: Task, time_limit: float | None = None, seed: int = 0) -> PlanResult:
+    """Greedy, lazily feasibility-checked planning of executable moves (default budget 120 s)."""
+    deadline = Deadline(DEFAULT_TIME_LIMIT_S if time_limit is None else time_limit)
+    problem = SearchProblem(task)
+    lb = problem.initial.unsatisfied
+    feas = _Feasibility()
+    ref = best(task, time_limit=FAST_SHARE * (deadline.remaining() or 0.0), seed=seed)
+    done: list[tuple[Step, dict]] = []
+    s, base = problem.initial, None
+    if ref.plan is not None:
+        done, s, base = _replay_prefix(problem, ref.plan, feas, deadline)
+    fast = len(done)
+    expanded, stopped, backtracks = 0, None, 0
+    trail = [(problem.initial, None)]  # states along ``done`` (and the base the arm stood on there)
+    for step, det in done:
+        trail.append((problem.apply(trail[-1][0], step), det["base_node"]))
+    seen = {t.key for t, _ in trail}
+    while not problem.is_goal(s):
+        if deadline.expired():
+            stopped = "time limit"
+            break
+        expanded += 1
+        picked = _pick(problem, s, base, seen, feas, deadline)
+        if picked is None:
+            if deadline.expired():
+                stopped = "time limit"
+                break
+            if not done:
+                stopped = "no executable candidate move"
+                break
+            # a dead end: step back (the dead state stays in ``seen``, so it is never re-entered)
+            backtracks += 1
+            done.pop()
+            trail.pop()
+            s, base = trail[-1]
+            continue
+        done.append(picked)
+        s, base = problem.apply(s, picked[0]), picked[1]["base_node"]
+        trail.append((s, base))
+        seen.add(s.key)
+    steps = [st for st, _ in done]
+    partial = problem.to_plan(steps)
+    walks = [det["walk_steps"] for _, det in done]
+    info: dict[str, Any] = dict(
+        carries=len(steps),
+        walking_steps=sum(walks),
+        walk_per_move=walks,
+        fast_path_moves=fast,
+        reference_moves=ref.num_moves,
+        feasibility_checks=feas.checks,
+        cache_hits=feas.hits,
+        unsatisfied=s.unsatisfied,
+        backtracks=backtracks,
+    )
+    if stopped is not None:
+        info.update(stopped=stopped, partial_moves=len(steps), partial_plan=partial)
+        return PlanResult("arm_aware", None, lb, False, deadline.elapsed(), expanded, info)
+    return PlanResult("arm_aware", partial, lb, len(steps) == lb, deadline.elapsed(), expanded, info)

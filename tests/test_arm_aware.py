@@ -1,0 +1,79 @@
+"""Tests of the ``arm_aware`` planner (every move executable from a walkable base) and of
+``recon bench execution --quick``. CPU only; the feasibility checks make these the slow part."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import pytest
+
+import maniskill_recon.planners.arm_aware  # noqa: F401  (registers "arm_aware")
+from maniskill_recon.assets import bundled_task, default_task
+from maniskill_recon.cli import main
+from maniskill_recon.model import Plan, Task
+from maniskill_recon.model.checker import check_plan
+from maniskill_recon.model.generators import target_of
+from maniskill_recon.motion.feasibility import executable
+from maniskill_recon.motion.surface_map import SurfaceMap
+from maniskill_recon.planners import PLANNERS, plan
+
+os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))
+pytestmark = pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning")  # ManiSkill + numpy 2
+
+
+def replay_with_base(task: Task, p: Plan) -> int:
+    """Replay ``p`` with the arm's base tracked; every move must be executable. Returns the walk."""
+    config, base, walking = task.initial, None, 0
+    for n, move in enumerate(p.moves):
+        smap = SurfaceMap.build(config) if base is not None else None
+        ok, reason, det = executable(config, move, base, smap)
+        assert ok, f"move {n} ({move}) is not executable: {reason}"
+        base, walking = det["base_node"], walking + det["walk_steps"]
+        config = config.apply(move)
+    assert task.target.is_reached(config)
+    return walking
+
+
+def check_arm_aware(task: Task, time_limit: float) -> None:
+    res = plan(task, "arm_aware", time_limit=time_limit)
+    assert res.plan is not None, res.info
+    assert check_plan(task, res.plan).ok
+    assert res.lower_bound == task.lower_bound() <= len(res.plan.moves) == res.info["carries"]
+    assert replay_with_base(task, res.plan) == res.info["walking_steps"]
+    assert res.info["unsatisfied"] == 0 and "stopped" not in res.info
+
+
+def test_registered() -> None:
+    assert "arm_aware" in PLANNERS
+
+
+def test_example_l4_plan_is_executable() -> None:
+    check_arm_aware(bundled_task("example-L4"), time_limit=30.0)
+
+
+def test_default_task_prefix_needs_a_relay_and_is_executable() -> None:
+    """Target: the default task after the first 3 moves of a lattice plan whose 2nd move no single
+    base face serves; the arm-aware plan gets there with executable moves only (a relay)."""
+    task = default_task()
+    moves = plan(task, "best", time_limit=5.0).plan.moves[:3]
+    config = task.initial
+    for m in moves:
+        config = config.apply(m)
+    sub = Task("default16-prefix3", task.initial, target_of(config))
+    check_arm_aware(sub, time_limit=45.0)
+
+
+def test_partial_result_when_out_of_time() -> None:
+    task = default_task()
+    res = plan(task, "arm_aware", time_limit=0.5)
+    assert res.plan is None and res.info["stopped"] == "time limit"
+    assert res.info["partial_moves"] == len(res.info["partial_plan"].moves) < task.lower_bound()
+
+
+def test_bench_execution_quick_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["bench", "execution", "--quick", "--out-dir", str(tmp_path)]) == 0
+    assert list(tmp_path.iterdir()) == []
+    out = capsys.readouterr().out
+    assert "arm_aware" in out and "success True" in out

@@ -1,0 +1,31 @@
+"""Planners from the released checkpoints (assets/checkpoints)."""
+
+import numpy as np
+import pytest
+
+from maniskill_recon.assets import default_task
+from maniskill_recon.model.checker import check_plan
+from maniskill_recon.model.errors import ReconError
+from maniskill_recon.model.generators import scramble
+from maniskill_recon.planners import plan, policy
+
+
+def test_missing_checkpoint_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(policy, "CHECKPOINT_DIR", tmp_path)
+    monkeypatch.setattr(policy, "_MODELS", {})
+    with pytest.raises(ReconError, match="no released checkpoint"):
+        plan(default_task(), "il_a3c")
+
+
+@pytest.mark.parametrize("name", ["il", "il_a3c", "il_a3c_beam"])
+def test_released_policies_solve_shallow_scrambles(name):
+    base = default_task()
+    rng = np.random.default_rng(123)
+    tasks = [scramble(base, base.initial.types, 4, rng, name=f"s{k}") for k in range(10)]
+    solved = 0
+    for task in tasks:
+        result = plan(task, name, time_limit=30)
+        if result.plan is not None:
+            assert check_plan(task, result.plan).ok
+            solved += 1
+    assert solved >= 8  # the released policies solve >= 95% of depth <= 8 scrambles in the benchmark

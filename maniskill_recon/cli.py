@@ -108,14 +108,21 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _cmd_check(args: argparse.Namespace) -> int:
-    from maniskill_recon.model.checker import check_plan
+def _load_task_and_plan(args: argparse.Namespace):
+    """The task and plan files of ``check``/``execute``; a plan for another task is bad input."""
     from maniskill_recon.model.files import load_plan, load_task
 
     task = load_task(args.task)
     plan = load_plan(args.plan)
     if plan.task != task.name:
         raise ReconError(f"{args.plan}: the plan is for task {plan.task!r}, not {task.name!r}")
+    return task, plan
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from maniskill_recon.model.checker import check_plan
+
+    task, plan = _load_task_and_plan(args)
     verdict = check_plan(task, plan)
     print(verdict.message, file=sys.stdout if verdict.ok else sys.stderr)
     return EXIT_OK if verdict.ok else EXIT_BAD_PLAN
@@ -177,12 +184,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_execute(args: argparse.Namespace) -> int:
-    from maniskill_recon.model.files import load_plan, load_task
-
-    task = load_task(args.task)
-    plan = load_plan(args.plan)
-    if plan.task != task.name:
-        raise ReconError(f"{args.plan}: the plan is for task {plan.task!r}, not {task.name!r}")
+    task, plan = _load_task_and_plan(args)
     from maniskill_recon.sim.execute import execute_plan  # loads SAPIEN: only after the input is good
 
     result = execute_plan(task, plan, video=args.video, report=args.report)

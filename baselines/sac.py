@@ -1,0 +1,389 @@
+"""Discrete SAC (Christodoulou 2019) for ``SpacecraftReconfig-v1``'s masked, factorised action space.
+
+- Actor: a :class:`~maniskill_recon.policies.network.SequencePolicy`, pi(i,j,k,o) = p(i,j,k) p(o|i,j,k),
+  illegal moves get probability 0 from the env's ``move_mask``. ``--init`` starts it from an IL
+  checkpoint (``baselines/il.py``).
+- Twin critics Q1, Q2 and their target copies: SequencePolicy-shaped networks read as a dueling
+  Q-function over legal actions, Q(s, (i,j,k,o)) = V(s) + A(s, i,j,k) + O(c, r, o), with V the value
+  head, A the (masked) move logits and O the orientation log-table + log 24 (channel c = "the target
+  wants i's type at slot (j,k)", r = the orientation that slot requires). Targets follow by soft
+  updates theta^- <- (1 - tau) theta^- + tau theta.
+- Soft value V(s') = sum_a pi(a|s') (min_c Q_c^-(s', a) - alpha log pi(a|s')). The entropy part is the
+  exact factorised entropy (:meth:`SequencePolicy.entropy`, no flat tensor); the elementwise minimum of
+  the twin critics does not factorise, so E_pi[min Q] builds a (batch, N*N*6, 24) tensor per update
+  (64 x 36,864 floats for 16 modules, ~9 MB: cheap at batch 64; keep the batch small for large N).
+  The actor loss E_s[-alpha H(pi(s)) - E_pi[min Q(s, .)]] uses the same tensor (critic values detached,
+  taken from the critic step's forward pass before its optimiser step, saving two forward passes).
+- Automatic entropy tuning: per-state target entropy ``target_entropy_scale * log(#legal actions)``
+  (the legal count changes from state to state; Christodoulou's 0.98 log|A| would force a nearly
+  uniform policy over ~2,000 legal actions and undo an IL init, so the default scale is 0.1).
+- Replay: :class:`~maniskill_recon.policies.replay.ReplayBuffer` of (obs, action, reward, next_obs,
+  terminated) in the compact ``move_mask`` form (bit-packed). A truncated episode is bootstrapped from
+  its last observation (the env's ``final_obs`` plus its recomputed move mask).
+
+Table I defaults: buffer 4.8e5, tau 1e-3, batch 64, gamma 0.99, actor lr 1e-5, critic lr 2e-5. The
+tests' tiny runs (``tests/test_sac.py``, ~1.5k env steps on 8 envs) use critic lr 1e-3 (and actor lr
+3e-4 when learning from scratch: 10% -> 98% greedy success on depth 1-2 scrambles of example-L4 for
+seed 1; seed 2 needs ~3k steps); alpha's own lr (3e-4) and initial value (0.01) are not in Table I.
+
+``--resume`` continues from ``run_dir``'s checkpoints (actor,
+critics, targets, alpha, optimisers, step; the replay buffer too with ``--save-buffer``, otherwise a
+resumed run refills ``learning_starts`` transitions before updating again). Deterministic for a seed
+on CPU.
+
+    python baselines/sac.py --task example-L4 --scramble-max 2 --init runs/il/policy.safetensors
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import tyro
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+
+from maniskill_recon.model.orientation import NUM_ORIENTATIONS
+from maniskill_recon.policies.checkpoint import _atomic_write, load_checkpoint, save_checkpoint
+from maniskill_recon.policies.expert import ObsBatch
+from maniskill_recon.policies.network import NetConfig, PolicyOutput, SequencePolicy, split_actions
+from maniskill_recon.policies.replay import ReplayBuffer
+from maniskill_recon.policies.rollout import (
+    EpisodeTracker,
+    evaluate_policy,
+    load_init,
+    load_optimizer_tensors,
+    load_training_state,
+    make_env,
+    make_source,
+    optimizer_tensors,
+    save_training_state,
+    seed_everything,
+    set_torch_threads,
+    write_json,
+)
+
+
+@dataclass
+class Args:
+    exp_name: str = "sac"
+    """name of the run: logs and checkpoints go to ``runs/{exp_name}`` unless ``--run-dir`` is given"""
+    run_dir: str | None = None
+    """folder for TensorBoard logs, checkpoints and ``summary.json``"""
+    seed: int = 1
+    """seed of the network initialisation, the envs, the sampling and the replay batches"""
+    torch_threads: int = 1
+    """intra-op threads (0 = torch default); 1 is fastest for these small tensors"""
+    task: str = "default16"
+    """bundled task name (or task file / folder) whose target the episodes reach"""
+    scramble_min: int = 1
+    """fewest random moves of a scrambled start (with ``scramble_max > 0``)"""
+    scramble_max: int = 8
+    """most random moves of a scrambled start; 0 = start from the task's own initial configuration"""
+    max_episode_steps: int | None = None
+    """episode step limit (default 4 N)"""
+    total_steps: int = 2_000_000
+    """env-step budget (transitions, over all batched envs)"""
+    num_envs: int = 4
+    """batched envs; every batched step adds ``num_envs`` transitions"""
+    buffer_size: int = 480_000
+    """replay capacity in transitions (Table I: 4.8e5)"""
+    batch_size: int = 64
+    """replay minibatch (Table I: 64)"""
+    gamma: float = 0.99
+    """discount factor (Table I)"""
+    tau: float = 1e-3
+    """soft target update coefficient (Table I)"""
+    actor_lr: float = 1e-5
+    """actor Adam learning rate (Table I)"""
+    critic_lr: float = 2e-5
+    """critics' Adam learning rate (Table I)"""
+    alpha_lr: float = 3e-4
+    """learning rate of log(alpha) (automatic entropy tuning)"""
+    alpha_init: float = 0.01
+    """initial entropy coefficient"""
+    autotune: bool = True
+    """tune alpha towards the target entropy; otherwise alpha stays ``alpha_init``"""
+    target_entropy_scale: float = 0.1
+    """per-state target entropy = this * log(#legal actions of the state)"""
+    learning_starts: int = 2_000
+    """transitions in the replay buffer before the first update"""
+    gradient_steps: int = 1
+    """gradient updates (critics, actor, alpha, soft target update) per batched env step"""
+    max_grad_norm: float = 10.0
+    """gradient clipping of actor and critics"""
+    init: str | None = None
+    """IL policy checkpoint to start the actor from (``baselines/il.py`` writes ``policy.safetensors``)"""
+    dim: int = 32
+    """network width (ignored with ``--init``/``--resume``: the checkpoint's config is used)"""
+    eval_interval: int = 100_000
+    """evaluate greedily and checkpoint every this many env steps"""
+    eval_episodes: int = 64
+    """greedy evaluation episodes (fixed seed, same tasks every time)"""
+    save_buffer: bool = False
+    """also checkpoint the replay buffer (up to ~0.5 GB at 4.8e5 transitions of 16 modules)"""
+    resume: bool = False
+    """continue from ``run_dir``'s checkpoints (networks, optimisers, alpha, step)"""
+    log_interval: int = 1_000
+    """write training scalars every this many env steps"""
+    progress: bool = True
+    """show a progress bar"""
+    track: bool = True
+    """write TensorBoard logs"""
+
+
+# -- Q-values of the factorised action space -----------------------------------------------------
+# the orientation term O is a log-softmax table (uniform = -log 24 at initialisation); + log 24 makes it 0
+# there, so fresh critics do not start 3.2 below every return (the value head would have to unlearn it)
+ORIENT_OFFSET = math.log(NUM_ORIENTATIONS)
+
+
+def q_of_actions(out: PolicyOutput, actions: torch.Tensor) -> torch.Tensor:
+    """(B,) Q(s, a) = V(s) + A(s, i,j,k) + O(c, r, o) of flat actions, read from a critic's forward."""
+    b, n = out.move_logits.shape[:2]
+    i, j, k, o = split_actions(actions, n)
+    rows = torch.arange(b, device=actions.device)
+    move = out.move_logits.flatten(1)[rows, actions // NUM_ORIENTATIONS]
+    orient = out.orient_logp[out.type_match[rows, i, j, k].long(), out.req[rows, j, k], o] + ORIENT_OFFSET
+    return out.value + move + orient
+
+
+def q_table(out: PolicyOutput) -> torch.Tensor:
+    """(B, N*N*6, 24) Q over all (move, orientation) pairs; -inf on illegal moves."""
+    lp = out.orient_logp[:, out.req][:, :, None]  # (2, B, 1, Nj, 6, 24)
+    orient = torch.where(out.type_match[..., None], lp[1], lp[0])  # (B, Ni, Nj, 6, 24)
+    return out.value[:, None, None] + (out.move_logits[..., None] + orient + ORIENT_OFFSET).flatten(1, 3)
+
+
+def expected_q(pi: PolicyOutput, q: torch.Tensor) -> torch.Tensor:
+    """(B,) E_{a ~ pi}[q(a)] of a (B, N*N*6, 24) table (illegal entries, where pi = 0, are ignored)."""
+    p_move = pi.move_logits.flatten(1).softmax(-1)  # (B, M)
+    lp = pi.orient_logp[:, pi.req][:, :, None]
+    p_orient = torch.where(pi.type_match[..., None], lp[1], lp[0]).flatten(1, 3).exp()  # (B, M, 24)
+    q = q.masked_fill(~pi.mask.flatten(1)[..., None], 0.0)  # 0 * -inf would be NaN
+    return (p_move * (p_orient * q).sum(-1)).sum(-1)
+
+
+def target_entropy(out: PolicyOutput, scale: float) -> torch.Tensor:
+    """(B,) ``scale * log(#legal actions)`` per state (legal moves x 24 orientations)."""
+    legal = out.mask.flatten(1).sum(-1).clamp(min=1).float() * NUM_ORIENTATIONS
+    return scale * legal.log()
+
+
+def soft_update(target: torch.nn.Module, online: torch.nn.Module, tau: float) -> None:
+    """theta^- <- (1 - tau) theta^- + tau theta, in place."""
+    with torch.no_grad():
+        for t, p in zip(target.parameters(), online.parameters(), strict=True):
+            t.lerp_(p, tau)
+
+
+class SAC:
+    """Actor, twin critics, target critics, alpha and their optimisers; one :meth:`update` per batch."""
+
+    def __init__(self, args: Args, actor: SequencePolicy, critics: tuple[SequencePolicy, SequencePolicy]
+                 | None = None) -> None:
+        self.args = args
+        self.actor = actor.train()
+        self.q1, self.q2 = critics or tuple(SequencePolicy(actor.config).train() for _ in range(2))
+        self.q1_target, self.q2_target = copy.deepcopy(self.q1).eval(), copy.deepcopy(self.q2).eval()
+        for p in (*self.q1_target.parameters(), *self.q2_target.parameters()):
+            p.requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=args.actor_lr)
+        self.q1_opt = torch.optim.Adam(self.q1.parameters(), lr=args.critic_lr)
+        self.q2_opt = torch.optim.Adam(self.q2.parameters(), lr=args.critic_lr)
+        self.log_alpha = torch.tensor(float(args.alpha_init)).log().requires_grad_(True)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr)
+
+    @property
+    def alpha(self) -> float:
+        return float(self.log_alpha.detach().exp())
+
+    @torch.no_grad()
+    def td_target(self, rewards: torch.Tensor, next_obs: ObsBatch, terminated: torch.Tensor) -> torch.Tensor:
+        """r + gamma (1 - terminated) (E_pi[min Q^-(s', .)] + alpha H(pi(s')))."""
+        pi = self.actor(next_obs)
+        q_min = torch.minimum(q_table(self.q1_target(next_obs)), q_table(self.q2_target(next_obs)))
+        v = expected_q(pi, q_min) + self.alpha * SequencePolicy.entropy(pi)
+        return rewards + self.args.gamma * (1.0 - terminated) * v
+
+    def critic_losses(self, obs: ObsBatch, actions: torch.Tensor, y: torch.Tensor
+                      ) -> tuple[torch.Tensor, PolicyOutput, PolicyOutput]:
+        o1, o2 = self.q1(obs), self.q2(obs)
+        loss = 0.5 * sum((q_of_actions(o, actions) - y).pow(2).mean() for o in (o1, o2))
+        return loss, o1, o2
+
+    def update(self, batch: tuple[ObsBatch, torch.Tensor, torch.Tensor, ObsBatch, torch.Tensor]
+               ) -> dict[str, float]:
+        obs, actions, rewards, next_obs, terminated = batch
+        a = self.args
+        # critics
+        y = self.td_target(rewards, next_obs, terminated)
+        q_loss, o1, o2 = self.critic_losses(obs, actions, y)
+        self.q1_opt.zero_grad()
+        self.q2_opt.zero_grad()
+        q_loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.q1.parameters(), a.max_grad_norm)
+        torch.nn.utils.clip_grad_norm_(self.q2.parameters(), a.max_grad_norm)
+        self.q1_opt.step()
+        self.q2_opt.step()
+        # actor: E_s[-alpha H(pi) - E_pi[min Q]]
+        with torch.no_grad():
+            q_min = torch.minimum(q_table(o1), q_table(o2))
+        pi = self.actor(obs)
+        entropy = SequencePolicy.entropy(pi)
+        actor_loss = (-self.alpha * entropy - expected_q(pi, q_min)).mean()
+        self.actor_opt.zero_grad()
+        actor_loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), a.max_grad_norm)
+        self.actor_opt.step()
+        # alpha: raise it when the entropy is below the per-state target
+        alpha_loss = torch.zeros(())
+        if a.autotune:
+            gap = (entropy - target_entropy(pi, a.target_entropy_scale)).detach()
+            alpha_loss = (self.log_alpha * gap).mean()
+            self.alpha_opt.zero_grad()
+            alpha_loss.backward()
+            self.alpha_opt.step()
+        soft_update(self.q1_target, self.q1, a.tau)
+        soft_update(self.q2_target, self.q2, a.tau)
+        return {"losses/qf_loss": q_loss.item(), "losses/actor_loss": actor_loss.item(),
+                "losses/alpha_loss": alpha_loss.item(), "losses/entropy": entropy.mean().item(),
+                "losses/q_mean": q_of_actions(o1, actions).mean().item(), "charts/alpha": self.alpha}
+
+    # -- checkpoints -------------------------------------------------------------------------
+    def save(self, run_dir: Path, step: int, extra: dict[str, Any]) -> None:
+        """Critics, targets and alpha first, the actor (whose sidecar names the step) last."""
+        save_training_state(run_dir, self.q1, self.q1_opt, step, name="critic1")
+        save_training_state(run_dir, self.q2, self.q2_opt, step, name="critic2")
+        save_checkpoint(self.q1_target, run_dir / "critic1_target.safetensors", extra={"step": step})
+        save_checkpoint(self.q2_target, run_dir / "critic2_target.safetensors", extra={"step": step})
+        alpha = {"log_alpha": self.log_alpha.detach().clone()[None],
+                 **{f"opt.{k}": v for k, v in optimizer_tensors(self.alpha_opt).items()}}
+        _atomic_write(run_dir / "alpha.safetensors", st_save(alpha, metadata={"step": str(step)}))
+        save_training_state(run_dir, self.actor, self.actor_opt, step, extra)
+
+    def load(self, run_dir: Path) -> int:
+        load_training_state(run_dir, self.q1, self.q1_opt, name="critic1")
+        load_training_state(run_dir, self.q2, self.q2_opt, name="critic2")
+        load_training_state(run_dir, self.q1_target, name="critic1_target")
+        load_training_state(run_dir, self.q2_target, name="critic2_target")
+        alpha = st_load((run_dir / "alpha.safetensors").read_bytes())
+        with torch.no_grad():
+            self.log_alpha.copy_(alpha["log_alpha"][0])
+        load_optimizer_tensors(self.alpha_opt, {k[4:]: v for k, v in alpha.items() if k.startswith("opt.")})
+        return load_training_state(run_dir, self.actor, self.actor_opt)
+
+
+def real_next_obs(env: Any, next_obs: ObsBatch, done: torch.Tensor, info: dict[str, Any]) -> ObsBatch:
+    """The observation each transition ended in: for a finished env, its last one (``final_obs`` of the
+    env, with the move mask recomputed), not the first of its next episode."""
+    if not done.any():
+        return next_obs
+    final = {k: v.clone() for k, v in next_obs.items()}
+    for k, v in info["final_obs"].items():
+        final[k][done] = v[done]
+    mask = env.k.move_mask(info["final_obs"]["cells"][done], info["final_obs"]["orientations"][done])
+    final["move_mask"][done] = mask.flatten(1)
+    return final
+
+
+def main(args: Args) -> dict[str, Any]:
+    set_torch_threads(args.torch_threads)
+    seed_everything(args.seed)
+    run_dir = Path(args.run_dir or Path("runs") / args.exp_name)
+    source = make_source(args.task, args.scramble_min, args.scramble_max)
+    if args.resume:
+        actor = load_checkpoint(run_dir / "policy.safetensors")[0].train()
+    else:
+        actor = load_init(args.init) if args.init else SequencePolicy(NetConfig(dim=args.dim)).train()
+    sac = SAC(args, actor)
+    step = sac.load(run_dir) if args.resume else 0
+    start_step = step
+    rb = ReplayBuffer(args.buffer_size, source.num_modules)
+    if args.resume and (run_dir / "replay.safetensors").exists():
+        rb.load(run_dir / "replay.safetensors")
+    # a resumed run draws fresh episodes and samples (seeded by the step), still deterministic
+    run_seed = args.seed + step
+    env = make_env(source, args.num_envs, run_seed, args.max_episode_steps)
+    obs, _ = env.reset(seed=run_seed)
+    gen = torch.Generator().manual_seed(run_seed)
+    tracker = EpisodeTracker(args.num_envs)
+
+    writer = None
+    if args.track:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(run_dir))
+        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" +
+                        "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+    from tqdm import tqdm
+
+    pbar = tqdm(total=args.total_steps, initial=step, disable=not args.progress, desc="sac")
+    history: list[dict[str, float]] = []
+
+    def evaluate_and_save() -> dict[str, float]:
+        result = evaluate_policy(sac.actor, source, args.eval_episodes, max_steps=args.max_episode_steps)
+        result["step"] = step
+        history.append(result)
+        if writer:
+            for k, v in result.items():
+                writer.add_scalar(f"eval/{k}", v, step)
+        if args.save_buffer:
+            rb.save(run_dir / "replay.safetensors")
+        sac.save(run_dir, step, {"algo": "sac", "task": args.task, "eval": result, "alpha": sac.alpha})
+        pbar.set_postfix(success=f"{result['success_rate']:.2f}")
+        return result
+
+    t0 = time.time()
+    updates = 0
+    stats: dict[str, float] = {}
+    next_eval = (step // args.eval_interval + 1) * args.eval_interval
+    next_log = (step // args.log_interval + 1) * args.log_interval
+    while step < args.total_steps:
+        actions = sac.actor.act(obs, False, gen)
+        next_obs, reward, terminated, truncated, info = env.step(actions)
+        done = terminated | truncated
+        rb.add(obs, actions, reward, real_next_obs(env, next_obs, done, info), terminated)
+        tracker.update(reward, done, terminated)
+        obs = next_obs
+        step += args.num_envs
+        pbar.update(args.num_envs)
+        if len(rb) >= max(args.learning_starts, args.batch_size):
+            for _ in range(args.gradient_steps):
+                stats = sac.update(rb.sample(args.batch_size, gen))
+                updates += 1
+        if step >= next_log:
+            next_log = (step // args.log_interval + 1) * args.log_interval
+            episodes = tracker.pop()
+            if writer:
+                sps = (step - start_step) / max(time.time() - t0, 1e-9)
+                for k, v in {**stats, "charts/SPS": sps}.items():
+                    writer.add_scalar(k, v, step)
+            for ep in episodes if writer else []:
+                writer.add_scalar("charts/episodic_return", ep["return"], step)
+                writer.add_scalar("charts/episodic_length", ep["length"], step)
+                writer.add_scalar("charts/success", ep["success"], step)
+        if step >= next_eval:
+            next_eval = (step // args.eval_interval + 1) * args.eval_interval
+            evaluate_and_save()
+    wall = time.time() - t0
+    final = history[-1] if history and history[-1]["step"] == step else evaluate_and_save()
+    pbar.close()
+    if writer:
+        writer.close()
+    summary = {"algo": "sac", "start_step": start_step, "step": step, "updates": updates, "final": final,
+               "history": history, "alpha": sac.alpha, "last_losses": stats, "wall_s": wall,
+               "steps_per_s": (step - start_step) / max(wall, 1e-9), "run_dir": str(run_dir)}
+    write_json(run_dir / "summary.json", summary)
+    return summary
+
+
+if __name__ == "__main__":
+    summary = main(tyro.cli(Args))
+    print({k: v for k, v in summary.items() if k != "history"}, file=sys.stderr)

@@ -1,0 +1,162 @@
+"""Discrete SAC (``baselines/sac.py``) on ``example-L4`` (4 modules, scrambles of depth 1-2), in-process
+with small ``Args``: soft target updates, the critic regression, a tiny run from an IL init, resume."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from baselines import il, sac
+from maniskill_recon.policies.checkpoint import load_checkpoint
+from maniskill_recon.policies.network import SequencePolicy
+from maniskill_recon.policies.replay import ReplayBuffer, pack_bits, unpack_bits
+from maniskill_recon.policies.rollout import make_env, make_source
+
+L4 = {"task": "example-L4", "scramble_min": 1, "scramble_max": 2}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def il_init(tmp_path_factory) -> str:
+    """BC on 300 reversed walks (depth 1-2): 100% greedy success on depth 1-2 scrambles."""
+    run_dir = tmp_path_factory.mktemp("il")
+    il.main(il.Args(run_dir=str(run_dir), num_walks=300, walk_max=2, bc_steps=40, gail_rounds=0,
+                    eval_episodes=50, track=False, seed=0, **L4))
+    return str(run_dir / "policy.safetensors")
+
+
+def sac_args(tmp: Path, **kw) -> sac.Args:
+    base = dict(run_dir=str(tmp), num_envs=4, buffer_size=4096, learning_starts=128, critic_lr=1e-3,
+                eval_episodes=50, progress=False, track=False, **L4)
+    base.update(kw)
+    return sac.Args(**base)
+
+
+def filled_buffer(steps: int = 64, seed: int = 0) -> ReplayBuffer:
+    """Transitions of a random masked policy on example-L4, through the script's own bookkeeping."""
+    torch.manual_seed(seed)
+    env = make_env(make_source("example-L4", 1, 2), 8, seed)
+    obs, _ = env.reset(seed=seed)
+    rb, policy = ReplayBuffer(1024, env.n), SequencePolicy()
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(steps // 8):
+        a = policy.act(obs, False, gen)
+        nxt, r, term, trunc, info = env.step(a)
+        rb.add(obs, a, r, sac.real_next_obs(env, nxt, term | trunc, info), term)
+        obs = nxt
+    return rb
+
+
+def test_replay_buffer_packs_masks_and_keeps_transitions() -> None:
+    mask = torch.rand(5, 99) < 0.3
+    assert torch.equal(unpack_bits(pack_bits(mask), 99), mask)
+    rb = filled_buffer(64)
+    assert len(rb) == 64 and rb.data["move_mask"].shape[1] == 12  # 96 bits in 12 bytes
+    obs, actions, rewards, next_obs, terminated = rb.sample(16, torch.Generator().manual_seed(0))
+    assert obs["move_mask"].dtype == torch.bool and obs["cells"].dtype == torch.long
+    legal = obs["move_mask"].gather(1, (actions // 24)[:, None]).squeeze(1)
+    assert legal.all() and (rewards <= 0).all() and set(terminated.tolist()) <= {0.0, 1.0}
+    # a terminated transition's next_obs is the solved final state, not the next episode's start
+    if (terminated > 0).any():
+        assert next_obs["satisfied"][terminated > 0].all()
+
+
+def test_soft_update_moves_targets_by_exactly_tau() -> None:
+    torch.manual_seed(0)
+    online, target = SequencePolicy(), SequencePolicy()
+    before = [p.detach().clone() for p in target.parameters()]
+    sac.soft_update(target, online, 0.25)
+    for b, t, p in zip(before, target.parameters(), online.parameters(), strict=True):
+        assert torch.allclose(t - b, 0.25 * (p - b), atol=1e-6)
+    agent = sac.SAC(sac.Args(tau=1e-3, batch_size=16), SequencePolicy())
+    rb = filled_buffer(64)
+    before = [p.detach().clone() for p in agent.q1_target.parameters()]
+    agent.update(rb.sample(16, torch.Generator().manual_seed(1)))  # critic step, then the soft update
+    for b, t, p in zip(before, agent.q1_target.parameters(), agent.q1.parameters(), strict=True):
+        assert torch.allclose(t - b, 1e-3 * (p - b), atol=1e-7)
+
+
+def test_soft_value_matches_the_flat_policy() -> None:
+    """E_pi[Q] over the factorised policy equals the sum over the flat softmax of ``policy_logits``."""
+    torch.manual_seed(0)
+    rb = filled_buffer(16)
+    obs = rb.sample(8, torch.Generator().manual_seed(0))[0]
+    pi, q = SequencePolicy(), SequencePolicy()
+    out, qout = pi(obs), q(obs)
+    table = sac.q_table(qout)
+    flat_p = pi.policy_logits(obs, out).softmax(-1)
+    ref = (flat_p * table.flatten(1).masked_fill(flat_p == 0, 0.0)).sum(-1)
+    assert torch.allclose(sac.expected_q(out, table), ref, atol=1e-5)
+    actions = SequencePolicy.select(out, False, torch.Generator().manual_seed(0))
+    assert torch.allclose(sac.q_of_actions(qout, actions), table.flatten(1).gather(1, actions[:, None])[:, 0])
+
+
+def test_critic_loss_decreases_on_a_fixed_batch() -> None:
+    torch.manual_seed(0)
+    agent = sac.SAC(sac.Args(critic_lr=1e-3), SequencePolicy())
+    batch = filled_buffer(64).sample(64, torch.Generator().manual_seed(0))
+    obs, actions, rewards, next_obs, terminated = batch
+    y = agent.td_target(rewards, next_obs, terminated)
+    losses = []
+    for _ in range(30):
+        loss = agent.critic_losses(obs, actions, y)[0]
+        agent.q1_opt.zero_grad()
+        agent.q2_opt.zero_grad()
+        loss.backward()
+        agent.q1_opt.step()
+        agent.q2_opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.2 * losses[0], losses
+
+
+def test_sac_from_il_keeps_success(il_init: str, tmp_path: Path) -> None:
+    """SAC from the IL init (Table I actor lr 1e-5, critic lr 1e-3), 1k env steps on 8 envs, 113 updates:
+    the 100% greedy success of the init stays >= 90% (1.0 when written); the actor did train."""
+    summary = sac.main(sac_args(tmp_path, init=il_init, num_envs=8, total_steps=1024, eval_interval=1024))
+    assert summary["final"]["success_rate"] >= 0.9, summary["final"]
+    assert summary["updates"] == (1024 - 128) // 8 + 1
+    assert all(torch.isfinite(torch.tensor(v)) for v in summary["last_losses"].values())
+    init = load_checkpoint(il_init)[0].state_dict()
+    final = load_checkpoint(tmp_path / "policy.safetensors")[0].state_dict()
+    assert any(not torch.equal(init[k], final[k]) for k in init)
+
+
+def test_sac_from_scratch_learns_depth_1_2(tmp_path: Path) -> None:
+    """From random weights (10% greedy success), 1.5k env steps / 161 updates with actor lr 3e-4 and
+    critic lr 1e-3 (tuned up from Table I's 1e-5 / 2e-5 for the budget): >= 80% (0.98 when written;
+    seeded and deterministic on CPU)."""
+    summary = sac.main(sac_args(tmp_path, num_envs=8, total_steps=1536, learning_starts=256,
+                                eval_interval=1536, actor_lr=3e-4, seed=1))
+    assert summary["updates"] == 161
+    assert summary["final"]["success_rate"] >= 0.8, summary["final"]
+
+
+def test_sac_checkpoint_round_trip_and_resume(tmp_path: Path) -> None:
+    kw = dict(learning_starts=64, batch_size=32, eval_interval=160, eval_episodes=8, save_buffer=True)
+    first = sac.main(sac_args(tmp_path, total_steps=320, **kw))
+    assert first["step"] == 320 and [h["step"] for h in first["history"]] == [160, 320]
+    restored = sac.SAC(sac_args(tmp_path), SequencePolicy())
+    assert restored.load(tmp_path) == 320
+    assert restored.alpha == pytest.approx(first["alpha"])
+    nets = {"policy": restored.actor, "critic1": restored.q1, "critic2_target": restored.q2_target}
+    for name, net in nets.items():
+        saved = load_checkpoint(tmp_path / f"{name}.safetensors")[0].state_dict()
+        assert all(torch.equal(v, net.state_dict()[k]) for k, v in saved.items())
+    assert len(restored.q1_opt.state) == len(list(restored.q1.parameters()))
+    assert len(restored.alpha_opt.state) == 1
+    rb = ReplayBuffer(4096, 4)
+    rb.load(tmp_path / "replay.safetensors")
+    assert len(rb) == 320
+    # the resumed run continues updating at once (its buffer came back) and evaluates on the same grid
+    resumed = sac.main(sac_args(tmp_path, total_steps=480, resume=True, **kw))
+    assert resumed["start_step"] == 320 and resumed["step"] == 480
+    assert resumed["updates"] == 160 // 4 and [h["step"] for h in resumed["history"]] == [480]

@@ -49,8 +49,9 @@ import tyro
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
+from maniskill_recon.model.files import write_bytes_atomic
 from maniskill_recon.model.orientation import NUM_ORIENTATIONS
-from maniskill_recon.policies.checkpoint import _atomic_write, load_checkpoint, save_checkpoint
+from maniskill_recon.policies.checkpoint import load_checkpoint, save_checkpoint
 from maniskill_recon.policies.expert import ObsBatch
 from maniskill_recon.policies.network import NetConfig, PolicyOutput, SequencePolicy, split_actions
 from maniskill_recon.policies.replay import ReplayBuffer
@@ -265,7 +266,7 @@ class SAC:
         save_checkpoint(self.q2_target, run_dir / "critic2_target.safetensors", extra={"step": step})
         alpha = {"log_alpha": self.log_alpha.detach().clone()[None],
                  **{f"opt.{k}": v for k, v in optimizer_tensors(self.alpha_opt).items()}}
-        _atomic_write(run_dir / "alpha.safetensors", st_save(alpha, metadata={"step": str(step)}))
+        write_bytes_atomic(run_dir / "alpha.safetensors", st_save(alpha, metadata={"step": str(step)}))
         save_training_state(run_dir, self.actor, self.actor_opt, step, extra)
 
     def load(self, run_dir: Path) -> int:

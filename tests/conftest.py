@@ -26,3 +26,14 @@ def mutate(data: dict, fn) -> dict:
     out = copy.deepcopy(data)
     fn(out)
     return out
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Small-tensor training is fastest, and steady on a loaded machine, with one intra-op thread."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -27,15 +27,7 @@ from maniskill_recon.policies.imitation import (
 )
 from maniskill_recon.policies.network import Discriminator, SequencePolicy, as_batch, legal_moves
 
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    # these tensors are small: intra-op threads cost more than they give, and on a loaded 2-core
-    # machine they made training several times slower and erratic
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -17,12 +17,7 @@ from maniskill_recon.policies.rollout import make_env, make_source
 L4 = {"task": "example-L4", "scramble_min": 1, "scramble_max": 2}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ import torch
 from safetensors.torch import load, save
 from torch import nn
 
+from maniskill_recon.model.files import write_bytes_atomic
 from maniskill_recon.policies.network import Discriminator, NetConfig, SequencePolicy
 
 FORMAT = "maniskill-recon-policy/1"
@@ -35,20 +35,6 @@ MODEL_CLASSES: dict[str, type[nn.Module]] = {"SequencePolicy": SequencePolicy, "
 def sidecar_path(path: str | os.PathLike[str]) -> Path:
     """``x/policy.safetensors`` -> ``x/policy.json``."""
     return Path(path).with_suffix(".json")
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def save_checkpoint(model: nn.Module, path: str | os.PathLike[str], extra: dict[str, Any] | None = None
@@ -64,10 +50,10 @@ def save_checkpoint(model: nn.Module, path: str | os.PathLike[str], extra: dict[
     path = Path(path)
     tensors = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
     data = save(tensors, metadata={"format": FORMAT, "class": name})
-    _atomic_write(path, data)
+    write_bytes_atomic(path, data)
     meta = {"format": FORMAT, "class": name, "config": asdict(model.config),  # type: ignore[arg-type]
             "sha256": hashlib.sha256(data).hexdigest(), "torch": torch.__version__, "extra": extra or {}}
-    _atomic_write(sidecar_path(path), (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode())
+    write_bytes_atomic(sidecar_path(path), (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode())
     return path
 
 

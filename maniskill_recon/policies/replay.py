@@ -15,7 +15,7 @@ import torch
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
-from maniskill_recon.policies.checkpoint import _atomic_write
+from maniskill_recon.model.files import write_bytes_atomic
 from maniskill_recon.policies.expert import ObsBatch
 
 INT_KEYS = ("cells", "orientations", "types", "target_cells", "target_types", "target_orientations")
@@ -103,7 +103,7 @@ class ReplayBuffer:
         """Atomically write the filled rows (safetensors)."""
         tensors = {k: v[:self.size].contiguous() for k, v in self.data.items()}
         meta = {"pos": str(self.pos), "size": str(self.size), "n": str(self.n)}
-        _atomic_write(Path(path), st_save(tensors, metadata=meta))
+        write_bytes_atomic(Path(path), st_save(tensors, metadata=meta))
 
     def load(self, path: str | os.PathLike[str]) -> None:
         from safetensors import safe_open

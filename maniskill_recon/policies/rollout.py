@@ -29,7 +29,8 @@ from safetensors.torch import save as st_save
 
 from maniskill_recon.envs.batched import BatchedSpacecraftReconfigEnv
 from maniskill_recon.envs.task_sources import ScrambleSource, TaskSource, as_task_source
-from maniskill_recon.policies.checkpoint import _atomic_write, load_checkpoint, save_checkpoint
+from maniskill_recon.model.files import write_bytes_atomic
+from maniskill_recon.policies.checkpoint import load_checkpoint, save_checkpoint
 from maniskill_recon.policies.expert import ObsBatch, cat_obs
 from maniskill_recon.policies.network import Discriminator, SequencePolicy
 
@@ -253,7 +254,7 @@ def save_training_state(run_dir: str | os.PathLike[str], model: SequencePolicy, 
     last, so a crash leaves the previous complete checkpoint or the new one.
     """
     run_dir = Path(run_dir)
-    _atomic_write(run_dir / f"{name}.optim.safetensors",
+    write_bytes_atomic(run_dir / f"{name}.optim.safetensors",
                   st_save(optimizer_tensors(opt), metadata={"step": str(step)}))
     return save_checkpoint(model, run_dir / f"{name}.safetensors", extra={"step": step, **(extra or {})})
 
@@ -276,4 +277,4 @@ def load_training_state(run_dir: str | os.PathLike[str], model: SequencePolicy,
 
 
 def write_json(path: str | os.PathLike[str], data: dict[str, Any]) -> None:
-    _atomic_write(Path(path), (json.dumps(data, indent=1, sort_keys=True) + "\n").encode())
+    write_bytes_atomic(Path(path), (json.dumps(data, indent=1, sort_keys=True) + "\n").encode())

@@ -49,7 +49,7 @@ from maniskill_recon.motion import chain_collides, joint_positions, quintic, qui
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.surface_map import SurfaceMap
 from maniskill_recon.motion.trajectory import cartesian_line, translated
-from maniskill_recon.sim.handling_plan import HandlingSetup, L, _duration, _inv, _pose_matrix
+from maniskill_recon.sim.handling_plan import HandlingSetup, L, _duration, _inv, pose_matrix
 
 ENV_ID = "SpacecraftHandling-v1"
 POS_TOL_M, ANGLE_TOL_DEG = 2e-3, 0.5
@@ -218,7 +218,7 @@ def _final_errors(task: Task, config: Configuration, poses: dict[int, np.ndarray
         if n is None:
             rows.append(dict(cell=list(entry.cell), id=None, pos_error_m=None, angle_error_deg=None))
             continue
-        T, ref = poses[config.ids[n]], _pose_matrix(config.cells[n], config.orientations[n])
+        T, ref = poses[config.ids[n]], pose_matrix(config.cells[n], config.orientations[n])
         rows.append(
             dict(
                 cell=list(entry.cell),
@@ -287,7 +287,7 @@ def execute_plan(
     os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))  # SAPIEN wants one
     config = task.initial
     poses = {
-        mid: _pose_matrix(c, o)
+        mid: pose_matrix(c, o)
         for mid, c, o in zip(config.ids, config.cells, config.orientations, strict=True)
     }
     frames: list[np.ndarray] | None = [] if video is not None else None

@@ -32,10 +32,10 @@ from maniskill_recon.sim.agent import Walker5
 from maniskill_recon.sim.handling_plan import (
     MESH_DIR,
     L,
-    _best_first_move,
-    _pose_matrix,
-    _resolve_task,
+    best_first_move,
     plan_handling,
+    pose_matrix,
+    resolve_task,
 )
 
 
@@ -116,9 +116,9 @@ class SpacecraftHandlingEnv(BaseEnv):
         robot_init_qpos_noise: float = 0.02,
         **kwargs: Any,
     ) -> None:
-        self.task = _resolve_task(task)
+        self.task = resolve_task(task)
         if move is None:
-            move = _best_first_move(self.task)
+            move = best_first_move(self.task)
         elif isinstance(move, dict):
             move = Move.from_dict(move)
         self.setup = plan_handling(self.task.initial, move, base_face)
@@ -176,7 +176,7 @@ class SpacecraftHandlingEnv(BaseEnv):
             builder.add_box_collision(half_size=[L / 2] * 3)
             mesh = MESH_DIR / f"module_{mtype}.glb"
             builder.add_visual_from_file(str(mesh if mesh.exists() else MESH_DIR / "module_generic.glb"))
-            builder.initial_pose = _sapien_pose(_pose_matrix(cell, orient))
+            builder.initial_pose = _sapien_pose(pose_matrix(cell, orient))
             actor = builder.build_kinematic(name=f"module_{mid}")
             carried = len(self.modules) == self.setup.module_index
             for group, value in enumerate(self.CARRIED_GROUPS if carried else self.MODULE_GROUPS):
@@ -198,7 +198,7 @@ class SpacecraftHandlingEnv(BaseEnv):
 
         s = self.setup
         self._module_poses = [
-            batch(_raw_pose(_pose_matrix(c, o))) for c, o in zip(cfg.cells, cfg.orientations, strict=True)
+            batch(_raw_pose(pose_matrix(c, o))) for c, o in zip(cfg.cells, cfg.orientations, strict=True)
         ]
         self._goal = batch(_raw_pose(s.goal_pose))
         self._grasp_pos = batch(s.grasp_frames[0, :3, 3])

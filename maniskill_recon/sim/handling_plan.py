@@ -45,7 +45,7 @@ _g = np.stack(np.meshgrid(*[np.linspace(-1.0, 1.0, 5)] * 3, indexing="ij"), -1).
 _SHELL = _g[np.abs(_g).max(axis=1) == 1.0] * (L / 2 - 2e-3)
 
 
-def _pose_matrix(cell: tuple[int, int, int], orientation: int) -> np.ndarray:
+def pose_matrix(cell: tuple[int, int, int], orientation: int) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = ROTATION_MATRICES[orientation]
     T[:3, 3] = np.asarray(cell, dtype=float) * L
@@ -178,7 +178,7 @@ def plan_handling(
         if _neighbour(start, ROTATION_FACES[o_s][g]) not in config.cells
         and _neighbour(dest, ROTATION_FACES[o_t][g]) not in after.cells
     ]
-    M_s, M_t = _pose_matrix(start, o_s), _pose_matrix(dest, o_t)
+    M_s, M_t = pose_matrix(start, o_s), pose_matrix(dest, o_t)
     obstacles = np.array([c for n, c in enumerate(config.cells) if n != i], dtype=float) * L
     occupied = set(config.cells) | set(after.cells)
     bases = [
@@ -220,7 +220,7 @@ def plan_handling(
 
 
 @cache
-def _best_first_move(task: Task) -> Move:
+def best_first_move(task: Task) -> Move:
     """First move of the ``best`` plan (cached: planning the default task takes seconds)."""
     from maniskill_recon.planners import plan
 
@@ -230,7 +230,7 @@ def _best_first_move(task: Task) -> Move:
     return result.plan.moves[0]
 
 
-def _resolve_task(task: Task | str | os.PathLike[str] | None) -> Task:
+def resolve_task(task: Task | str | os.PathLike[str] | None) -> Task:
     """A Task, a bundled task name (``"default16"``), a recon-task/1 file, or the default task."""
     if task is None:
         return default_task()

@@ -49,6 +49,7 @@ import tyro
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
+from maniskill_recon.envs.action_layout import FACES
 from maniskill_recon.model.files import write_bytes_atomic
 from maniskill_recon.model.orientation import NUM_ORIENTATIONS
 from maniskill_recon.policies.checkpoint import load_checkpoint, save_checkpoint
@@ -155,19 +156,47 @@ def q_of_actions(out: PolicyOutput, actions: torch.Tensor) -> torch.Tensor:
     return out.value + move + orient
 
 
-def q_table(out: PolicyOutput) -> torch.Tensor:
-    """(B, N*N*6, 24) Q over all (move, orientation) pairs; -inf on illegal moves."""
-    lp = out.orient_logp[:, out.req][:, :, None]  # (2, B, 1, Nj, 6, 24)
-    orient = torch.where(out.type_match[..., None], lp[1], lp[0])  # (B, Ni, Nj, 6, 24)
-    return out.value[:, None, None] + (out.move_logits[..., None] + orient + ORIENT_OFFSET).flatten(1, 3)
+@dataclass
+class Columns:
+    """The move columns (i, j, k) a Q table is built on, per state, with each one's orientation row.
+
+    Only legal moves have pi > 0, so the soft value and the actor loss need Q on them alone: building
+    the table on the legal columns (padded to the batch's most) instead of all N*N*6 is what makes an
+    update affordable at 16 modules.
+    """
+
+    idx: torch.Tensor  # (B, L) flat move index (i * N + j) * 6 + k
+    valid: torch.Tensor  # (B, L) bool: a legal move (False: padding)
+    channel: torch.Tensor  # (B, L) long: i's type matches the slot's target entry
+    req: torch.Tensor  # (B, L) long: orientation the slot requires (row of the orientation table)
 
 
-def expected_q(pi: PolicyOutput, q: torch.Tensor) -> torch.Tensor:
-    """(B,) E_{a ~ pi}[q(a)] of a (B, N*N*6, 24) table (illegal entries, where pi = 0, are ignored)."""
-    p_move = pi.move_logits.flatten(1).softmax(-1)  # (B, M)
-    lp = pi.orient_logp[:, pi.req][:, :, None]
-    p_orient = torch.where(pi.type_match[..., None], lp[1], lp[0]).flatten(1, 3).exp()  # (B, M, 24)
-    q = q.masked_fill(~pi.mask.flatten(1)[..., None], 0.0)  # 0 * -inf would be NaN
+def columns(out: PolicyOutput, legal_only: bool = True) -> Columns:
+    """The legal move columns of every state of a forward pass (or all columns)."""
+    b, n = out.move_logits.shape[:2]
+    flat = out.mask.flatten(1)
+    if legal_only:  # a stable sort puts each state's legal moves first, in index order
+        width = int(flat.sum(-1).max())
+        idx = torch.argsort((~flat).to(torch.uint8), dim=-1, stable=True)[:, :width]
+    else:
+        idx = torch.arange(flat.shape[1], device=flat.device).expand(b, -1)
+    rows = torch.arange(b, device=flat.device)[:, None]
+    return Columns(idx, flat.gather(1, idx), out.type_match.flatten(1).gather(1, idx).long(),
+                   out.req[rows, (idx // FACES) % n, idx % FACES])
+
+
+def q_table(out: PolicyOutput, cols: Columns) -> torch.Tensor:
+    """(B, L, 24) Q over the columns' (move, orientation) pairs; -inf on illegal moves."""
+    move = out.move_logits.flatten(1).gather(1, cols.idx)
+    orient = out.orient_logp[cols.channel, cols.req]
+    return out.value[:, None, None] + move[..., None] + orient + ORIENT_OFFSET
+
+
+def expected_q(pi: PolicyOutput, q: torch.Tensor, cols: Columns) -> torch.Tensor:
+    """(B,) E_{a ~ pi}[q(a)] of a (B, L, 24) table on ``cols`` (illegal entries, where pi = 0, ignored)."""
+    p_move = pi.move_logits.flatten(1).softmax(-1).gather(1, cols.idx)  # (B, L)
+    p_orient = pi.orient_logp[cols.channel, cols.req].exp()  # (B, L, 24)
+    q = q.masked_fill(~cols.valid[..., None], 0.0)  # 0 * -inf would be NaN
     return (p_move * (p_orient * q).sum(-1)).sum(-1)
 
 
@@ -209,8 +238,10 @@ class SAC:
     def td_target(self, rewards: torch.Tensor, next_obs: ObsBatch, terminated: torch.Tensor) -> torch.Tensor:
         """r + gamma (1 - terminated) (E_pi[min Q^-(s', .)] + alpha H(pi(s')))."""
         pi = self.actor(next_obs)
-        q_min = torch.minimum(q_table(self.q1_target(next_obs)), q_table(self.q2_target(next_obs)))
-        v = expected_q(pi, q_min) + self.alpha * SequencePolicy.entropy(pi)
+        cols = columns(pi)
+        q1, q2 = (q_table(q(next_obs), cols) for q in (self.q1_target, self.q2_target))
+        q_min = torch.minimum(q1, q2)
+        v = expected_q(pi, q_min, cols) + self.alpha * SequencePolicy.entropy(pi)
         return rewards + self.args.gamma * (1.0 - terminated) * v
 
     def critic_losses(self, obs: ObsBatch, actions: torch.Tensor, y: torch.Tensor
@@ -234,11 +265,12 @@ class SAC:
         self.q1_opt.step()
         self.q2_opt.step()
         # actor: E_s[-alpha H(pi) - E_pi[min Q]]
+        cols = columns(o1)
         with torch.no_grad():
-            q_min = torch.minimum(q_table(o1), q_table(o2))
+            q_min = torch.minimum(q_table(o1, cols), q_table(o2, cols))
         pi = self.actor(obs)
         entropy = SequencePolicy.entropy(pi)
-        actor_loss = (-self.alpha * entropy - expected_q(pi, q_min)).mean()
+        actor_loss = (-self.alpha * entropy - expected_q(pi, q_min, cols)).mean()
         self.actor_opt.zero_grad()
         actor_loss.backward()
         torch.nn.utils.clip_grad_norm_(self.actor.parameters(), a.max_grad_norm)

@@ -87,10 +87,15 @@ def test_soft_value_matches_the_flat_policy() -> None:
     obs = rb.sample(8, torch.Generator().manual_seed(0))[0]
     pi, q = SequencePolicy(), SequencePolicy()
     out, qout = pi(obs), q(obs)
-    table = sac.q_table(qout)
+    every = sac.columns(qout, legal_only=False)
+    table = sac.q_table(qout, every)
     flat_p = pi.policy_logits(obs, out).softmax(-1)
     ref = (flat_p * table.flatten(1).masked_fill(flat_p == 0, 0.0)).sum(-1)
-    assert torch.allclose(sac.expected_q(out, table), ref, atol=1e-5)
+    assert torch.allclose(sac.expected_q(out, table, every), ref, atol=1e-5)
+    legal = sac.columns(qout)  # the legal columns alone give the same soft value with a narrower table
+    assert legal.idx.shape[1] == int(out.mask.flatten(1).sum(-1).max()) < every.idx.shape[1]
+    assert legal.valid.sum() == out.mask.sum()
+    assert torch.allclose(sac.expected_q(out, sac.q_table(qout, legal), legal), ref, atol=1e-5)
     actions = SequencePolicy.select(out, False, torch.Generator().manual_seed(0))
     assert torch.allclose(sac.q_of_actions(qout, actions), table.flatten(1).gather(1, actions[:, None])[:, 0])
 

@@ -29,6 +29,7 @@ from maniskill_recon.envs.spaces import (
     observation_space,
 )
 from maniskill_recon.envs.task_sources import ScrambleSource, TaskSource, as_task_source
+from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.generators import realize
 from maniskill_recon.model.orientation import NUM_ORIENTATIONS
 from maniskill_recon.model.task import Task
@@ -105,7 +106,11 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
 
     # -- episode control ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Reset all envs, or those in ``options["reset_mask"]`` (a (B,) bool tensor or array)."""
+        """Reset all envs, or those in ``options["reset_mask"]`` (a (B,) bool tensor or array).
+
+        ``options["task_index"]`` (one bank index per reset env, in env order) picks the tasks of a
+        :class:`TaskList` source instead of drawing them, so an evaluation can run every task once.
+        """
         if seed is not None:
             self.generator.manual_seed(seed)
             self._np_rng = np.random.default_rng(seed)
@@ -115,15 +120,24 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
             if mask is None
             else torch.as_tensor(mask, device=self.device).nonzero().flatten()
         )
-        self._reset_ids(ids)
+        pick = (options or {}).get("task_index")
+        if pick is not None:
+            pick = torch.as_tensor(pick, dtype=torch.long, device=self.device).flatten()
+            if pick.numel() != ids.numel():
+                raise ReconError(f"task_index has {pick.numel()} entries for {ids.numel()} envs to reset")
+            listed = 0 if isinstance(self.source, ScrambleSource) else len(self.bank["cells"])
+            if not ((pick >= 0) & (pick < listed)).all():
+                raise ReconError(f"task_index must index the source's {listed} listed tasks")
+        self._reset_ids(ids, pick)
         return self._obs(), self._info(torch.zeros(self.num_envs, dtype=torch.bool, device=self.device))
 
-    def _reset_ids(self, ids: torch.Tensor) -> None:
+    def _reset_ids(self, ids: torch.Tensor, pick: torch.Tensor | None = None) -> None:
         if ids.numel() == 0:
             return
-        pick = torch.randint(
-            len(self.bank["cells"]), (ids.numel(),), generator=self.generator, device=self.device
-        )
+        if pick is None:
+            pick = torch.randint(
+                len(self.bank["cells"]), (ids.numel(),), generator=self.generator, device=self.device
+            )
         self.task_index[ids] = pick
         self.cells[ids] = self.bank["cells"][pick]
         self.orient[ids] = self.bank["orientations"][pick]

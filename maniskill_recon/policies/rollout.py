@@ -7,7 +7,8 @@
   (``r + gamma V(final_obs)``, the value of a cut-off episode is not zero) and an optional GAIL reward.
 - :func:`nstep_returns` (A3C, Alg. 1's ``R = r_i + gamma R``) and :func:`gae` (PPO).
 - :func:`evaluate_policy`: greedy episodes on a task source in one batched env: success rate, moves,
-  moves / LB (LB = unsatisfied entries at the start, a proven lower bound on the moves), steps.
+  moves / LB (LB = unsatisfied entries at the start, a proven lower bound on the moves), return, steps;
+  :func:`evaluate_tasks`: every task of a fixed list once (the benchmark's held-out suites).
 - :func:`save_training_state` / :func:`load_training_state`: atomic model checkpoint (through
   :mod:`.checkpoint`) plus the optimiser state and the step counter, for ``--resume``.
 """
@@ -17,7 +18,7 @@ from __future__ import annotations
 import json
 import os
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,8 +29,9 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from maniskill_recon.envs.batched import BatchedSpacecraftReconfigEnv
-from maniskill_recon.envs.task_sources import ScrambleSource, TaskSource, as_task_source
+from maniskill_recon.envs.task_sources import ScrambleSource, TaskList, TaskSource, as_task_source
 from maniskill_recon.model.files import write_bytes_atomic
+from maniskill_recon.model.task import Task
 from maniskill_recon.policies.checkpoint import load_checkpoint, save_checkpoint
 from maniskill_recon.policies.expert import ObsBatch, cat_obs
 from maniskill_recon.policies.network import Discriminator, SequencePolicy
@@ -194,33 +196,59 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_v
 
 # -- evaluation ----------------------------------------------------------------------------------
 @torch.no_grad()
-def evaluate_policy(policy: SequencePolicy, source: TaskSource, episodes: int = 64, seed: int = 12345,
-                    max_steps: int | None = None, deterministic: bool = True) -> dict[str, float]:
-    """``episodes`` greedy episodes (one per env of a batched env, seeded, so the tasks are the same on
-    every call): success rate, mean moves of the solved, mean moves / LB of the solved, env steps."""
+def greedy_episodes(policy: SequencePolicy, env: BatchedSpacecraftReconfigEnv, obs: ObsBatch,
+                    lb0: torch.Tensor, generator: torch.Generator, deterministic: bool = True
+                    ) -> dict[str, torch.Tensor]:
+    """Play one episode in every env of ``env`` (already reset to ``obs``); per-episode tensors:
+    ``success``, ``moves`` (steps taken), ``lb`` (LB at the start) and ``return`` (summed reward)."""
     was_training = policy.training
     policy.eval()
-    env = make_env(source, episodes, seed, max_steps)
-    obs, info = env.reset(seed=seed)
-    lb0 = info["lower_bound"].clone()
-    gen = torch.Generator().manual_seed(seed)
+    b = lb0.numel()
     done = lb0 == 0  # already solved at the start: 0 moves
-    success, moves = done.clone(), torch.zeros(episodes, dtype=torch.long)
-    steps = 0
+    success, moves, ret = done.clone(), torch.zeros(b, dtype=torch.long), torch.zeros(b)
     while not done.all():
-        a = policy.act(obs, deterministic, gen)
-        obs, _, terminated, truncated, _ = env.step(a)
-        steps += 1
+        a = policy.act(obs, deterministic, generator)
+        obs, reward, terminated, truncated, _ = env.step(a)
         active = ~done
         moves += active.long()
+        ret += torch.where(active, reward.float().cpu(), 0.0)
         success |= active & terminated
         done |= terminated | truncated
     policy.train(was_training)
-    solved = success & (lb0 > 0)
-    ratio = (moves[solved].float() / lb0[solved].float()).mean().item() if solved.any() else float("nan")
+    return {"success": success, "moves": moves, "lb": lb0, "return": ret}
+
+
+def summarise_episodes(ep: dict[str, torch.Tensor]) -> dict[str, float]:
+    """Success rate, mean moves and moves / LB of the solved, mean return, mean LB."""
+    success, moves, lb = ep["success"], ep["moves"], ep["lb"]
+    solved = success & (lb > 0)
+    nan = float("nan")
+    ratio = (moves[solved].float() / lb[solved].float()).mean().item() if solved.any() else nan
     return {"success_rate": success.float().mean().item(),
-            "mean_moves": moves[success].float().mean().item() if success.any() else float("nan"),
-            "moves_per_lb": ratio, "mean_lb": lb0.float().mean().item(), "env_steps": steps * episodes}
+            "mean_moves": moves[success].float().mean().item() if success.any() else nan,
+            "moves_per_lb": ratio,
+            "mean_return": ep["return"].mean().item(), "mean_lb": lb.float().mean().item()}
+
+
+def evaluate_policy(policy: SequencePolicy, source: TaskSource, episodes: int = 64, seed: int = 12345,
+                    max_steps: int | None = None, deterministic: bool = True) -> dict[str, float]:
+    """``episodes`` greedy episodes (one per env of a batched env, seeded, so the tasks are the same on
+    every call): success rate, mean moves of the solved, mean moves / LB of the solved, mean return, env
+    steps."""
+    env = make_env(source, episodes, seed, max_steps)
+    obs, info = env.reset(seed=seed)
+    ep = greedy_episodes(policy, env, obs, info["lower_bound"].clone(), torch.Generator().manual_seed(seed),
+                         deterministic)
+    return {**summarise_episodes(ep), "env_steps": int(ep["moves"].max().item()) * episodes}
+
+
+def evaluate_tasks(policy: SequencePolicy, tasks: Sequence[Task], max_steps: int | None = None,
+                   seed: int = 12345) -> dict[str, torch.Tensor]:
+    """Every task of ``tasks`` (same module count) played once, greedily; per-episode tensors as
+    :func:`greedy_episodes` returns them, in the order of ``tasks``."""
+    env = make_env(TaskList(tasks), len(tasks), seed, max_steps)
+    obs, info = env.reset(seed=seed, options={"task_index": torch.arange(len(tasks))})
+    return greedy_episodes(policy, env, obs, info["lower_bound"].clone(), torch.Generator().manual_seed(seed))
 
 
 # -- checkpoints ---------------------------------------------------------------------------------

@@ -338,6 +338,8 @@ def main(args: Args) -> dict[str, Any]:
             next_eval = (step // args.eval_interval + 1) * args.eval_interval
             evaluate_and_save(step)
 
+    if start_step == 0:  # the starting point of the learning curve (the IL policy's level with --init)
+        evaluate_and_save(0)
     if args.ray_address:
         run_ray(args, model, target, opt, counter, lock, updates, log, start_step)
     elif args.num_workers == 0:

@@ -373,6 +373,8 @@ def main(args: Args) -> dict[str, Any]:
         pbar.set_postfix(success=f"{result['success_rate']:.2f}")
         return result
 
+    if step == 0:  # the starting point of the learning curve (the IL policy's level with --init)
+        evaluate_and_save()
     t0 = time.time()
     updates = 0
     stats: dict[str, float] = {}

@@ -55,13 +55,22 @@ def build_parser() -> argparse.ArgumentParser:
     sd.add_argument("--time-limit", type=_positive, default=None)
 
     sb = sub.add_parser("bench", help="run benchmark suites and write leaderboard files")
-    sb.add_argument("suite", choices=["planning", "throughput", "execution"], help="which benchmark")
+    sb.add_argument(
+        "suite", choices=["planning", "throughput", "execution", "learning"], help="which benchmark"
+    )
     sb.add_argument("--out-dir", default="leaderboard", help="where the leaderboard files go")
     sb.add_argument("--planners", default="greedy,astar,beam,best", help="comma-separated planners")
     sb.add_argument("--time-limit", type=_positive, default=10.0, help="per-task limit in seconds")
     sb.add_argument("--tasks-per-suite", type=int, default=10, help="tasks in each suite")
     sb.add_argument("--quick", action="store_true", help="tiny run (for smoke tests); writes nothing")
     sb.add_argument("--seed", type=int, default=0)
+    sl = sb.add_argument_group("learning")
+    sl.add_argument("--algos", default="a3c,ppo,sac", help="RL algorithms (each from scratch and from IL)")
+    sl.add_argument("--seeds", default="1,2,3", help="training seeds (comma-separated)")
+    sl.add_argument("--total-steps", type=int, default=50_000, help="env steps of every RL run")
+    sl.add_argument("--runs-dir", default="runs/learning", help="training runs (reused and resumed)")
+    sl.add_argument("--beam-time", type=_positive, default=5.0, help="policy-guided beam: s per task")
+    sl.add_argument("--ray-address", help="run the training jobs as Ray tasks ('local' starts Ray here)")
 
     sg = sub.add_parser("generate", help="write a random task (reshape or scramble)")
     sg.add_argument("kind", choices=["random", "scramble"])
@@ -147,6 +156,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from maniskill_recon.bench.planning import run_planning_bench
 
         return run_planning_bench(args, sys.argv)
+    if args.suite == "learning":
+        from maniskill_recon.bench.learning import run_learning_bench
+
+        return run_learning_bench(args, sys.argv)
     if args.suite == "execution":
         from maniskill_recon.bench.execution import run_execution_bench
 

@@ -1,7 +1,9 @@
 """Planners from learned policies: greedy masked roll-outs and policy-guided beam search.
 
-``il``, ``il_a3c``: the released checkpoint (``assets/checkpoints/<name>.safetensors``) acts greedily
-with the legal-action mask until the target is reached, a state repeats or the step limit (4N) is hit.
+``il``, ``il_a3c``, ``a3c``, ``ppo``, ``sac``, ``il_ppo``, ``il_sac``: the released checkpoint
+(``assets/checkpoints/<name>.safetensors``, from ``recon bench learning`` or the README's commands) acts
+greedily with the legal-action mask until the target is reached, a state repeats or the step limit
+(4N) is hit.
 ``il_a3c_beam``: beam search whose children are the policy's top moves of every beam state, ranked by
 (LB after the move, summed policy log-probability), duplicate states dropped; the shorter of its plan
 and the greedy roll-out's. It measures what search adds to a learned policy.
@@ -52,29 +54,34 @@ def _move(config: Configuration, action: int) -> Move:
     return Move.make(config.ids[i], config.ids[j], k, o)
 
 
-def policy_greedy(task: Task, name: str, time_limit: float | None = None) -> PlanResult:
+def policy_greedy(task: Task, model: torch.nn.Module, name: str, time_limit: float | None = None
+                  ) -> PlanResult:
+    """``model``'s greedy roll-out; on failure ``info["partial_plan"]`` holds the moves it made."""
     deadline = Deadline(time_limit)
-    model = load_policy(name)
     config, moves, seen = task.initial, [], {task.initial}
     lb = task.lower_bound()
+
+    def stopped(why: str) -> PlanResult:
+        return PlanResult(name, None, lb, False, deadline.elapsed(), len(moves),
+                          {"stopped": why, "partial_plan": Plan(task.name, moves)})
+
     with torch.no_grad():
         while not task.target.is_reached(config):
             if len(moves) >= 4 * len(config) or deadline.expired():
-                return PlanResult(name, None, lb, False, deadline.elapsed(), len(moves), {"stopped": "limit"})
+                return stopped("limit")
             move = _move(config, int(model.act(_obs(task, config), deterministic=True)[0]))
             config = config.apply(move)  # the mask makes every action legal; apply() re-checks it
             moves.append(move)
             if config in seen:
-                return PlanResult(name, None, lb, False, deadline.elapsed(), len(moves), {"stopped": "loop"})
+                return stopped("loop")
             seen.add(config)
     return PlanResult(name, Plan(task.name, moves), lb, len(moves) == lb, deadline.elapsed(), len(moves))
 
 
-def policy_beam(
-    task: Task, name: str, time_limit: float | None = None, width: int = 16, top_k: int = 8
-) -> PlanResult:
+def policy_beam(task: Task, model: torch.nn.Module, name: str, time_limit: float | None = None,
+                width: int = 16, top_k: int = 8) -> PlanResult:
+    """Beam search over ``model``'s ``top_k`` moves of each of ``width`` states (see the module doc)."""
     deadline = Deadline(10.0 if time_limit is None else time_limit)
-    model = load_policy(name)
     lb = task.lower_bound()
     beam: list[tuple[float, Configuration, list[Move]]] = [(0.0, task.initial, [])]
     seen = {task.initial}
@@ -102,7 +109,7 @@ def policy_beam(
                     plan = moves + [_move(config, a)]
                     if task.target.is_reached(child):
                         return PlanResult(
-                            f"{name}_beam",
+                            name,
                             Plan(task.name, plan),
                             lb,
                             len(plan) == lb,
@@ -114,27 +121,32 @@ def policy_beam(
                 break
             children.sort(key=lambda c: (c[0], c[1]))
             beam = [(s, c, p) for _, s, c, p in children[:width]]
-    return PlanResult(f"{name}_beam", None, lb, False, deadline.elapsed(), expanded, {"stopped": True})
+    return PlanResult(name, None, lb, False, deadline.elapsed(), expanded, {"stopped": True})
 
 
-@register("il")
-def il_planner(task: Task, time_limit: float | None = None, seed: int = 0) -> PlanResult:
-    """``il``: the behaviour-cloned (IL) policy, greedy with the mask."""
-    return policy_greedy(task, "il", time_limit)
+def _greedy_planner(name: str, doc: str) -> None:
+    def planner(task: Task, time_limit: float | None = None, seed: int = 0) -> PlanResult:
+        return policy_greedy(task, load_policy(name), name, time_limit)
+
+    planner.__doc__ = f"``{name}``: {doc}, greedy with the mask."
+    register(name)(planner)
 
 
-@register("il_a3c")
-def il_a3c_planner(task: Task, time_limit: float | None = None, seed: int = 0) -> PlanResult:
-    """``il_a3c``: the IL + A3C policy (the paper's method), greedy with the mask."""
-    return policy_greedy(task, "il_a3c", time_limit)
+for _name, _doc in [("il", "the behaviour-cloned (IL) policy"),
+                    ("il_a3c", "the IL + A3C policy (the paper's method)"),
+                    ("a3c", "A3C from scratch"), ("ppo", "PPO from scratch"),
+                    ("sac", "discrete SAC from scratch"),
+                    ("il_ppo", "PPO from the IL policy"), ("il_sac", "discrete SAC from the IL policy")]:
+    _greedy_planner(_name, _doc)
 
 
 @register("il_a3c_beam")
 def il_a3c_beam_planner(task: Task, time_limit: float | None = None, seed: int = 0) -> PlanResult:
     """``il_a3c_beam``: beam search over the IL + A3C policy's top moves (or its greedy plan if shorter)."""
     deadline = Deadline(10.0 if time_limit is None else time_limit)
-    greedy = policy_greedy(task, "il_a3c", deadline.remaining())
-    beam = policy_beam(task, "il_a3c", deadline.remaining())
+    model = load_policy("il_a3c")
+    greedy = policy_greedy(task, model, "il_a3c", deadline.remaining())
+    beam = policy_beam(task, model, "il_a3c_beam", deadline.remaining())
     found = [r for r in (beam, greedy) if r.plan is not None]
     if not found:
         return PlanResult("il_a3c_beam", None, task.lower_bound(), False, deadline.elapsed(), beam.expanded)

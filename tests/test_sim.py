@@ -155,6 +155,19 @@ def test_plan_handling_refuses_a_move_no_single_base_serves() -> None:
         plan_handling(cfg, Move(2, 1, 3, IDENTITY_FACES))
 
 
+def test_compose_raw_poses_equals_maniskill_pose_product() -> None:
+    from maniskill_recon.sim.handling_env import compose_raw_poses
+
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(6, 7, generator=g), torch.randn(6, 7, generator=g)
+    a[:, 3:] /= a[:, 3:].norm(dim=-1, keepdim=True)
+    b[:, 3:] /= b[:, 3:].norm(dim=-1, keepdim=True)
+    ref, out = (Pose.create(a) * Pose.create(b)).raw_pose, compose_raw_poses(a, b)
+    assert torch.allclose(out[:, :3], ref[:, :3], atol=1e-5)
+    sign = torch.sign((out[:, 3:] * ref[:, 3:]).sum(-1, keepdim=True))  # q and -q are one rotation
+    assert torch.allclose(sign * out[:, 3:], ref[:, 3:], atol=1e-5)
+
+
 def test_reset_and_zero_actions_leave_the_structure_in_place() -> None:
     e = make_env(control_mode="pd_joint_delta_pos")
     try:

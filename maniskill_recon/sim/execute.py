@@ -30,6 +30,7 @@ the simulation left it). The report JSON is written atomically.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import tempfile
@@ -284,6 +285,21 @@ def execute_plan(
     its lattice pose. On the first failing move the run stops: ``failed_move``/``reason`` say which
     and why, ``moves[-1]`` holds it. ``video``: an mp4 of the physical carries (optional, slow).
     """
+    # ManiSkill runs a full gc.collect() twice per carry env; freezing what exists now (planner
+    # caches, the task) keeps those collections from walking it again for every move
+    gc.freeze()
+    try:
+        return _execute_plan(task, plan, video, report)
+    finally:
+        gc.unfreeze()
+
+
+def _execute_plan(
+    task: Task,
+    plan: Plan,
+    video: str | os.PathLike[str] | None,
+    report: str | os.PathLike[str] | None,
+) -> dict[str, Any]:
     os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))  # SAPIEN wants one
     config = task.initial
     poses = {

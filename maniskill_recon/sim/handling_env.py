@@ -57,6 +57,18 @@ def _quat_angle(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     return 2.0 * torch.atan2(torch.linalg.norm(v, dim=-1), w)
 
 
+def compose_raw_poses(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a * b`` of raw poses ``(B, 7)`` (p, wxyz): the few tensor ops of it, without ManiSkill's
+    ``Pose`` wrappers, because the carried module follows foot_b after every physics substep."""
+    qa, qb = a[:, 3:], b[:, 3:]
+    w, u = qa[:, :1], qa[:, 1:]
+    t = 2.0 * torch.linalg.cross(u, b[:, :3])
+    p = a[:, :3] + b[:, :3] + w * t + torch.linalg.cross(u, t)
+    q = torch.cat([w * qb[:, :1] - (u * qb[:, 1:]).sum(-1, keepdim=True),
+                   w * qb[:, 1:] + qb[:, :1] * u + torch.linalg.cross(u, qb[:, 1:])], -1)
+    return torch.cat([p, q], -1)
+
+
 @register_env("SpacecraftHandling-v1", max_episode_steps=1000)
 class SpacecraftHandlingEnv(BaseEnv):
     """
@@ -239,11 +251,9 @@ class SpacecraftHandlingEnv(BaseEnv):
         """Put the latched module at foot_b's pose times the docked relative pose."""
         if not bool(self._grasped.any()):
             return
-        attached = self.agent.foot_b.pose * Pose.create(self._module_in_foot[self._roll])
-        mask = self._grasped[:, None]
-        cur = self.carried.pose
+        attached = compose_raw_poses(self.agent.foot_b.pose.raw_pose, self._module_in_foot[self._roll])
         self.carried.set_pose(
-            Pose.create_from_pq(torch.where(mask, attached.p, cur.p), torch.where(mask, attached.q, cur.q))
+            Pose.create(torch.where(self._grasped[:, None], attached, self.carried.pose.raw_pose))
         )
 
     def _after_simulation_step(self) -> None:

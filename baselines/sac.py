@@ -10,8 +10,10 @@
   updates theta^- <- (1 - tau) theta^- + tau theta.
 - Soft value V(s') = sum_a pi(a|s') (min_c Q_c^-(s', a) - alpha log pi(a|s')). The entropy part is the
   exact factorised entropy (:meth:`SequencePolicy.entropy`, no flat tensor); the elementwise minimum of
-  the twin critics does not factorise, so E_pi[min Q] builds a (batch, N*N*6, 24) tensor per update
-  (64 x 36,864 floats for 16 modules, ~9 MB: cheap at batch 64; keep the batch small for large N).
+  the twin critics does not factorise, so E_pi[min Q] builds a (batch, L, 24) tensor per update on
+  the L legal move columns of the batch's states (:class:`Columns`; only they have pi > 0), not on all
+  N*N*6. An update still costs six network passes (~0.17 s at 16 modules, batch 64, one CPU thread),
+  which is why ``recon bench learning`` runs SAC with 32 envs per update step.
   The actor loss E_s[-alpha H(pi(s)) - E_pi[min Q(s, .)]] uses the same tensor (critic values detached,
   taken from the critic step's forward pass before its optimiser step, saving two forward passes).
 - Automatic entropy tuning: per-state target entropy ``target_entropy_scale * log(#legal actions)``

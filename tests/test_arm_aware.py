@@ -12,12 +12,17 @@ import pytest
 import maniskill_recon.planners.arm_aware  # noqa: F401  (registers "arm_aware")
 from maniskill_recon.assets import bundled_task, default_task
 from maniskill_recon.cli import main
-from maniskill_recon.model import Plan, Task
+from maniskill_recon.model import Configuration, Move, Plan, Task
 from maniskill_recon.model.checker import check_plan
 from maniskill_recon.model.generators import target_of
+from maniskill_recon.model.task import Target, TargetEntry
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.surface_map import SurfaceMap
 from maniskill_recon.planners import PLANNERS, plan
+from maniskill_recon.planners.arm_aware import _locks_in
+from maniskill_recon.planners.base import Deadline, PlanResult
+from maniskill_recon.planners.problem import SearchProblem
+from maniskill_recon.planners.relay import _locked, repair
 
 os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))
 pytestmark = pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning")  # ManiSkill + numpy 2
@@ -36,13 +41,14 @@ def replay_with_base(task: Task, p: Plan) -> int:
     return walking
 
 
-def check_arm_aware(task: Task, time_limit: float) -> None:
+def check_arm_aware(task: Task, time_limit: float) -> PlanResult:
     res = plan(task, "arm_aware", time_limit=time_limit)
     assert res.plan is not None, res.info
     assert check_plan(task, res.plan).ok
     assert res.lower_bound == task.lower_bound() <= len(res.plan.moves) == res.info["carries"]
     assert replay_with_base(task, res.plan) == res.info["walking_steps"]
     assert res.info["unsatisfied"] == 0 and "stopped" not in res.info
+    return res
 
 
 def test_registered() -> None:
@@ -62,7 +68,28 @@ def test_default_task_prefix_needs_a_relay_and_is_executable() -> None:
     for m in moves:
         config = config.apply(m)
     sub = Task("default16-prefix3", task.initial, target_of(config))
-    check_arm_aware(sub, time_limit=45.0)
+    res = check_arm_aware(sub, time_limit=45.0)
+    assert res.info["relays"] >= 1  # the lattice plan's repair put the relay in
+    assert res.info["repaired_carries"] == res.info["carries"] == 3 + res.info["relays"]
+
+
+def test_relay_repair_keeps_every_carry_executable() -> None:
+    task = bundled_task("example-L4")
+    rep = repair(task, plan(task, "best").plan, Deadline(60.0))
+    moves = Plan(task.name, [c.move for c in rep.carries])
+    assert not rep.postponed and task.target.is_reached(rep.config)
+    assert replay_with_base(task, moves) == sum(c.details["walk_steps"] for c in rep.carries)
+
+
+def test_docking_onto_a_misplaced_module_locks_it_in() -> None:
+    config = Configuration((0, 1, 2), ("core", "a", "b"), ((0, 0, 0), (1, 0, 0), (0, 0, 1)), (0, 0, 0))
+    target = Target((TargetEntry("core", (0, 0, 0), 0), TargetEntry("a", (-1, 0, 0), None),
+                     TargetEntry("b", (0, 1, 0), None)))
+    problem = SearchProblem(Task("lock", config, target))
+    s = problem.initial
+    assert _locks_in(problem, s, (2, (2, 0, 0), 0, 0))  # b onto a: a could no longer leave
+    assert not _locks_in(problem, s, (2, (0, 1, 0), 0, -1))  # b into its target cell, beside the core
+    assert _locked(config.apply(Move.make(2, 1, 0, 0)), {1}) == {1}
 
 
 def test_partial_result_when_out_of_time() -> None:

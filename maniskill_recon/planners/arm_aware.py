@@ -15,8 +15,10 @@ order: feasibility checks cost ~0.1-1 s, so the first executable candidate is ta
 cached by (cells, orientations, move, base); a failure of the move itself (plan_handling found no
 base face at all) is cached for every base. Visited states are never re-entered.
 
-Fast path: the ``best`` lattice plan is replayed with base tracking first; its executable prefix is
-kept (for a small task it is often the whole plan, and then nothing else is searched).
+First the ``best`` lattice plan is repaired (:mod:`.relay`): replayed with base tracking, each move
+done directly, with another free orientation, or through a relay carry, a move none of these serve
+postponed; for a small task that is often the whole plan. The greedy search below starts where the
+repair stopped.
 
 Cost reported in ``info``: ``carries`` (moves) and ``walking_steps``. When the target is not reached
 within the time limit (or every candidate was refused), ``plan`` is None and ``info`` says how far
@@ -28,17 +30,20 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from maniskill_recon.model.lattice import Cell
+from maniskill_recon.model.lattice import ORIGIN, Cell, cut_cells
 from maniskill_recon.model.task import Plan, Task
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.surface_map import SurfaceMap
 from maniskill_recon.planners.base import Deadline, PlanResult, register
 from maniskill_recon.planners.best import best
 from maniskill_recon.planners.problem import SearchProblem, State, Step
+from maniskill_recon.planners.relay import Carry, RelayChecker, carry_to, repair
 
 DEFAULT_TIME_LIMIT_S = 120.0
-#: share of the budget the fast path's lattice planner (``best``) may use
+#: share of the budget the lattice planner (``best``) may use for the reference plan
 FAST_SHARE = 0.1
+#: share of the rest the repair of that plan (:mod:`.relay`) may use before the greedy search
+REPAIR_SHARE = 0.7
 #: at most this many candidates of each LB class (-1, 0, +1) are checked per state
 CHECKS_PER_CLASS = {-1: 10, 0: 8, 1: 4}
 #: ... and in the wide pass that follows when none of those is executable
@@ -115,38 +120,29 @@ def _ordered(
     return [st for _, st in scored] + ([st for _, st in rest] if wide else [])
 
 
-def _replay_prefix(
-    problem: SearchProblem, plan: Plan, feas: _Feasibility, deadline: Deadline
-) -> tuple[list[tuple[Step, dict]], State, int | None]:
-    """The executable prefix of a lattice plan, replayed with base tracking."""
-    s, base, out = problem.initial, None, []
-    for move in plan.moves:
-        if deadline.expired():
-            break
-        step = _step_of(problem, s, move)
-        if step is None:
-            break
-        smap = SurfaceMap.build(problem.configuration(s)) if base is not None else None
-        ok, _reason, det, _m = feas(problem, s, step, base, smap)
-        if not ok:
-            break
-        out.append((step, det))
-        s, base = problem.apply(s, step), det["base_node"]
-    return out, s, base
-
-
-def _step_of(problem: SearchProblem, s: State, move) -> Step | None:
-    """The canonical step doing ``move`` in ``s`` (None when the move is not canonical)."""
+def _step_of(problem: SearchProblem, s: State, move) -> Step:
+    """The search step doing the legal ``move`` in ``s``."""
     config = problem.configuration(s)
     i = config.ids.index(move.module)
-    if config.illegal_reason(move) is not None:
-        return None
     after = config.apply(move)
     cell, o = after.cells[i], after.orientations[i]
-    delta = (1 if problem.satisfies(i, s.cells[i], s.orientations[i]) else 0) - (
-        1 if problem.satisfies(i, cell, o) else 0
-    )
+    delta = int(problem.satisfies(i, s.cells[i], s.orientations[i])) - int(problem.satisfies(i, cell, o))
     return (i, cell, o, delta)
+
+
+def _locks_in(problem: SearchProblem, s: State, step: Step) -> bool:
+    """Whether ``step`` makes a misplaced module (other than the moved one) a cut cell: docking
+    onto a module that still has to leave buries it under the new arrival."""
+    misplaced = [
+        j
+        for j, (c, o) in enumerate(zip(s.cells, s.orientations, strict=True))
+        if j != step[0] and not problem.satisfies(j, c, o)
+    ]
+    if not misplaced:
+        return False
+    child = problem.apply(s, step)
+    before, after = cut_cells(set(s.cells), ORIGIN), cut_cells(set(child.cells), ORIGIN)
+    return any(child.cells[j] in after and s.cells[j] not in before for j in misplaced)
 
 
 def _first_ok(
@@ -167,8 +163,11 @@ def _first_ok(
     if smap is not None and base not in smap.graph:
         base, smap = None, None
     base_cell = None if base is None else s.cells[base // 6]
+    wide = cap > CHECKS_PER_CLASS[delta]
     cands = [st for st in problem.steps(problem.expand(s), delta) if problem.apply(s, st).key not in seen]
-    for st in _ordered(problem, s, cands, delta, base_cell, cap > CHECKS_PER_CLASS[delta])[:cap]:
+    if not wide:  # the capped pass never locks a misplaced module in (the wide pass may, if it must)
+        cands = [st for st in cands if not _locks_in(problem, s, st)]
+    for st in _ordered(problem, s, cands, delta, base_cell, wide)[:cap]:
         if deadline.expired():
             return None
         ok, _reason, det, _move = feas(problem, s, st, base, smap)
@@ -184,42 +183,90 @@ def _first_ok(
     return None
 
 
+def _relay_endgame(
+    problem: SearchProblem, s: State, base: int | None, seen: set, check: RelayChecker, deadline: Deadline
+) -> list[tuple[Step, dict]] | None:
+    """A misplaced module carried into an open target cell of its type through a relay (possibly
+    turned on the way): the moves the greedy classes cannot make, since they keep a module's
+    orientation until it docks in its target cell."""
+    config = problem.configuration(s)
+    targets = _open_targets(problem, s)
+    misplaced = [i for i in range(1, problem.n) if not problem.satisfies(i, s.cells[i], s.orientations[i])]
+    for i in sorted(
+        misplaced,
+        key=lambda i: (
+            min((_dist(s.cells[i], c) for c in targets.get(problem.type_of[i], [])), default=math.inf),
+            i,
+        ),
+    ):
+        for cell in sorted(targets.get(problem.type_of[i], []), key=lambda c: (_dist(s.cells[i], c), c))[:2]:
+            o_entry = problem.entry_at[cell][1]
+            goal = (config.ids[i], cell, s.orientations[i] if o_entry is None else o_entry)
+            got = carry_to(problem.task, config, base, goal, check, deadline)
+            if deadline.expired():
+                return None
+            if got is None:
+                continue
+            out, t = [], s
+            for c in got[0]:
+                step = _step_of(problem, t, c.move)
+                t = problem.apply(t, step)
+                out.append((step, c.details))
+            if all(problem.apply(s, st).key not in seen for st, _ in out[:1]) and t.key not in seen:
+                return out
+    return None
+
+
 def _pick(
-    problem: SearchProblem, s: State, base: int | None, seen: set, feas: _Feasibility, deadline: Deadline
-) -> tuple[Step, dict] | None:
-    """The first executable candidate: a capped pass over the classes, then a wider one."""
+    problem: SearchProblem,
+    s: State,
+    base: int | None,
+    seen: set,
+    feas: _Feasibility,
+    check: RelayChecker,
+    deadline: Deadline,
+) -> list[tuple[Step, dict]] | None:
+    """The next carries: the first executable candidate of a capped pass over the classes, a relay
+    into a target cell when no LB-improving move is executable, then a wider pass."""
     for caps in (CHECKS_PER_CLASS, WIDE_CHECKS_PER_CLASS):
         for delta in (-1, 0, 1):
             got = _first_ok(problem, s, base, seen, feas, deadline, delta, caps[delta], delta != -1)
-            if got is not None or deadline.expired():
-                return got
+            if got is not None:
+                return [got]
+            if deadline.expired():
+                return None
+            if delta == -1 and caps is CHECKS_PER_CLASS:
+                relay = _relay_endgame(problem, s, base, seen, check, deadline)
+                if relay is not None or deadline.expired():
+                    return relay
     return None
 
 
 @register("arm_aware")
 def arm_aware(task: Task, time_limit: float | None = None, seed: int = 0) -> PlanResult:
-    """Greedy, lazily feasibility-checked planning of executable moves (default budget 120 s)."""
+    """Repair of the ``best`` plan with executable carries, then greedy search (default budget 120 s)."""
     deadline = Deadline(DEFAULT_TIME_LIMIT_S if time_limit is None else time_limit)
-    problem = SearchProblem(task)
-    lb = problem.initial.unsatisfied
-    feas = _Feasibility()
+    lb = task.lower_bound()
     ref = best(task, time_limit=FAST_SHARE * (deadline.remaining() or 0.0), seed=seed)
-    done: list[tuple[Step, dict]] = []
-    s, base = problem.initial, None
+    carries: list[Carry] = []
+    config, base, relays, reoriented = task.initial, None, 0, 0
     if ref.plan is not None:
-        done, s, base = _replay_prefix(problem, ref.plan, feas, deadline)
-    fast = len(done)
+        rep = repair(task, ref.plan, Deadline(REPAIR_SHARE * (deadline.remaining() or 0.0)))
+        carries, config, base = rep.carries, rep.config, rep.base
+        relays, reoriented = rep.relays, rep.reoriented
+    problem = SearchProblem(Task(task.name, config, task.target))
+    s = problem.initial
+    feas, check = _Feasibility(), RelayChecker()
+    done: list[tuple[Step, dict]] = []
     expanded, stopped, backtracks = 0, None, 0
-    trail = [(problem.initial, None)]  # states along ``done`` (and the base the arm stood on there)
-    for step, det in done:
-        trail.append((problem.apply(trail[-1][0], step), det["base_node"]))
-    seen = {t.key for t, _ in trail}
+    trail = [(s, base)]  # states along ``done`` (and the base the arm stood on there)
+    seen = {s.key}
     while not problem.is_goal(s):
         if deadline.expired():
             stopped = "time limit"
             break
         expanded += 1
-        picked = _pick(problem, s, base, seen, feas, deadline)
+        picked = _pick(problem, s, base, seen, feas, check, deadline)
         if picked is None:
             if deadline.expired():
                 stopped = "time limit"
@@ -233,25 +280,28 @@ def arm_aware(task: Task, time_limit: float | None = None, seed: int = 0) -> Pla
             trail.pop()
             s, base = trail[-1]
             continue
-        done.append(picked)
-        s, base = problem.apply(s, picked[0]), picked[1]["base_node"]
-        trail.append((s, base))
-        seen.add(s.key)
-    steps = [st for st, _ in done]
-    partial = problem.to_plan(steps)
-    walks = [det["walk_steps"] for _, det in done]
+        for step, det in picked:
+            done.append((step, det))
+            s, base = problem.apply(s, step), det["base_node"]
+            trail.append((s, base))
+            seen.add(s.key)
+    moves = [c.move for c in carries] + problem.to_plan([st for st, _ in done]).moves
+    walks = [c.details["walk_steps"] for c in carries] + [det["walk_steps"] for _, det in done]
     info: dict[str, Any] = dict(
-        carries=len(steps),
+        carries=len(moves),
         walking_steps=sum(walks),
         walk_per_move=walks,
-        fast_path_moves=fast,
+        repaired_carries=len(carries),
+        relays=relays,
+        reoriented=reoriented,
         reference_moves=ref.num_moves,
-        feasibility_checks=feas.checks,
+        feasibility_checks=feas.checks + check.checks,
         cache_hits=feas.hits,
         unsatisfied=s.unsatisfied,
         backtracks=backtracks,
     )
+    result = Plan(task.name, moves)
     if stopped is not None:
-        info.update(stopped=stopped, partial_moves=len(steps), partial_plan=partial)
+        info.update(stopped=stopped, partial_moves=len(moves), partial_plan=result)
         return PlanResult("arm_aware", None, lb, False, deadline.elapsed(), expanded, info)
-    return PlanResult("arm_aware", partial, lb, len(steps) == lb, deadline.elapsed(), expanded, info)
+    return PlanResult("arm_aware", result, lb, len(moves) == lb, deadline.elapsed(), expanded, info)

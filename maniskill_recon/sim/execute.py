@@ -42,7 +42,7 @@ import gymnasium as gym
 import numpy as np
 
 import maniskill_recon.sim  # noqa: F401  (registers walker5 and SpacecraftHandling-v1)
-from maniskill_recon.kinematics import fk, ik
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, ik
 from maniskill_recon.model import Configuration, Plan, Task
 from maniskill_recon.model.files import write_json_atomic
 from maniskill_recon.model.orientation import ROTATION_MATRICES
@@ -56,6 +56,8 @@ ENV_ID = "SpacecraftHandling-v1"
 POS_TOL_M, ANGLE_TOL_DEG = 2e-3, 0.5
 #: Render every this many control steps (20 Hz -> 4 video frames per simulated second).
 VIDEO_EVERY = 5
+#: Lift heights of a walking step's free foot, tried in turn until a swing clears the structure.
+LIFTS_M = (L, 2 * L, 3 * L)
 #: Joint-position match required by the role swap (the reversed chain must be the same arm).
 REROOT_TOL_M = 1e-6
 
@@ -87,27 +89,48 @@ def reroot(q: np.ndarray, root: np.ndarray, new_root: np.ndarray) -> np.ndarray:
     return sols[int(np.argmin(errs))]
 
 
-def _lift(q: np.ndarray) -> np.ndarray:
-    """Joint samples lifting foot_b (at ``fk(q)``) straight off its face by ``L`` along its normal,
-    on ``q``'s IK branch; just ``q`` when the line leaves the reachable set."""
+def _lift(q: np.ndarray, height: float = L) -> np.ndarray:
+    """Joint samples lifting foot_b (at ``fk(q)``) straight off its face by ``height`` along its
+    normal, on ``q``'s IK branch; just ``q`` when the line leaves the reachable set."""
     T = fk(q)
     try:
-        return cartesian_line(T, translated(T, L * T[:3, 2]), 10, q)
+        return cartesian_line(T, translated(T, height * T[:3, 2]), 10, q)
     except ValueError:
         return q[None]
 
 
-def _swing_samples(q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, float]:
-    """Lift off at ``q0``, joint-space quintic swing (20 Hz samples), approach ``q1`` along its face
-    normal: ``(samples, duration)``. The lines keep the plates clear of the faces they leave/reach."""
-    up, down = _lift(q0), _lift(q1)[::-1]
-    segments = [up, None, down]
-    a, b = up[-1], down[0]
-    T_swing = _duration(np.stack([a, b]))
-    t = np.linspace(0.0, T_swing, max(2, int(math.ceil(T_swing * 20)) + 1))
-    segments[1] = quintic_eval(quintic(a, b, T_swing), t)[0]
+def _quintic_samples(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+    T = _duration(np.stack([a, b]))
+    t = np.linspace(0.0, T, max(2, int(math.ceil(T * 20)) + 1))
+    return quintic_eval(quintic(a, b, T), t)[0], T
+
+
+def _swing_samples(
+    q0: np.ndarray, q1: np.ndarray, lift: float = L, via: np.ndarray | None = None
+) -> tuple[np.ndarray, float]:
+    """Lift off at ``q0`` by ``lift``, joint-space quintic swing (20 Hz samples; two quintics, at
+    rest at ``via``, when given), approach ``q1`` along its face normal: ``(samples, duration)``.
+    The lines keep the plates clear of the faces they leave/reach."""
+    up, down = _lift(q0, lift), _lift(q1, lift)[::-1]
+    knots = [up[-1], down[0]] if via is None else [up[-1], via, down[0]]
+    swing = [_quintic_samples(a, b) for a, b in zip(knots[:-1], knots[1:], strict=True)]
     lines = sum(_duration(x) for x in (up, down) if len(x) > 1)
-    return np.concatenate(segments), T_swing + lines
+    return np.concatenate([up, *(qs for qs, _ in swing), down]), sum(T for _, T in swing) + lines
+
+
+def _via_points(a: np.ndarray, b: np.ndarray) -> list[np.ndarray]:
+    """Candidate rest postures between two swing ends: the mid posture with the pitch joints
+    folded or stretched (the foot passes farther from the structure), a fixed deterministic set."""
+    mid = (a + b) / 2
+    out = []
+    for d2 in (-0.6, -0.3, 0.0, 0.3, 0.6):
+        for d3 in (-1.2, -0.6, 0.6, 1.2):
+            v = mid.copy()
+            v[1] += d2
+            v[2] += d3
+            v[3] -= d2 + d3  # keep the foot's pitch roughly where the mid posture had it
+            out.append(np.clip(v, *np.asarray(JOINT_LIMITS_RAD).T))
+    return out
 
 
 def _account(root: np.ndarray, qs: np.ndarray, T: float, cubes: np.ndarray, stats: dict) -> None:
@@ -132,15 +155,27 @@ def walk(
     stats["collision_samples"] = 0
     for b in nodes[1:]:
         options = []
-        for r in range(4):
-            for q_step in ik(_inv(root) @ smap.foothold(b, r)):
-                if chain_collides(root, q_step, cubes):
-                    continue
-                qs, T = _swing_samples(q, q_step)
+        steps = [
+            (r, q_step)
+            for r in range(4)
+            for q_step in ik(_inv(root) @ smap.foothold(b, r))
+            if not chain_collides(root, q_step, cubes)
+        ]
+        if not steps:
+            raise _WalkError(f"no collision-free step onto surface node {b}")
+        for lift in LIFTS_M:  # a higher lift only when every lower swing touches the structure
+            for r, q_step in steps:
+                qs, T = _swing_samples(q, q_step, lift)
                 hits = int(chain_collides(root, qs[1:-1], cubes).sum())
                 options.append((hits, float(np.abs(np.diff(qs, axis=0)).sum()), r, q_step, qs, T))
-        if not options:
-            raise _WalkError(f"no collision-free step onto surface node {b}")
+            if min(o[0] for o in options) == 0:
+                break
+        if min(o[0] for o in options) > 0:  # every direct swing touches: rest at a via posture
+            for _, _, r, q_step, _, _ in sorted(options, key=lambda o: o[:3])[:3]:
+                for via in _via_points(_lift(q)[-1], _lift(q_step)[-1]):
+                    qv, Tv = _swing_samples(q, q_step, L, via)
+                    h = int(chain_collides(root, qv[1:-1], cubes).sum())
+                    options.append((h, float(np.abs(np.diff(qv, axis=0)).sum()), r, q_step, qv, Tv))
         _, _, _, q_step, qs, T = min(options, key=lambda o: o[:3])
         _account(root, qs, T, cubes, stats)
         new_root = smap.foothold(b, 0)

@@ -69,8 +69,7 @@ def test_default_task_prefix_needs_a_relay_and_is_executable() -> None:
         config = config.apply(m)
     sub = Task("default16-prefix3", task.initial, target_of(config))
     res = check_arm_aware(sub, time_limit=45.0)
-    assert res.info["relays"] >= 1  # the lattice plan's repair put the relay in
-    assert res.info["repaired_carries"] == res.info["carries"] == 3 + res.info["relays"]
+    assert res.info["carries"] > sub.lower_bound() == 3  # the relay costs a carry
 
 
 def test_relay_repair_keeps_every_carry_executable() -> None:

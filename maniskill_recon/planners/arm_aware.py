@@ -249,11 +249,11 @@ def arm_aware(task: Task, time_limit: float | None = None, seed: int = 0) -> Pla
     lb = task.lower_bound()
     ref = best(task, time_limit=FAST_SHARE * (deadline.remaining() or 0.0), seed=seed)
     carries: list[Carry] = []
-    config, base, relays, reoriented = task.initial, None, 0, 0
+    config, base, relays, reoriented, repair_checks = task.initial, None, 0, 0, 0
     if ref.plan is not None:
         rep = repair(task, ref.plan, Deadline(REPAIR_SHARE * (deadline.remaining() or 0.0)))
         carries, config, base = rep.carries, rep.config, rep.base
-        relays, reoriented = rep.relays, rep.reoriented
+        relays, reoriented, repair_checks = rep.relays, rep.reoriented, rep.checks
     problem = SearchProblem(Task(task.name, config, task.target))
     s = problem.initial
     feas, check = _Feasibility(), RelayChecker()
@@ -295,7 +295,7 @@ def arm_aware(task: Task, time_limit: float | None = None, seed: int = 0) -> Pla
         relays=relays,
         reoriented=reoriented,
         reference_moves=ref.num_moves,
-        feasibility_checks=feas.checks + check.checks,
+        feasibility_checks=feas.checks + check.checks + repair_checks,
         cache_hits=feas.hits,
         unsatisfied=s.unsatisfied,
         backtracks=backtracks,

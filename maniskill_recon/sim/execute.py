@@ -106,16 +106,42 @@ def _quintic_samples(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _swing_samples(
-    q0: np.ndarray, q1: np.ndarray, lift: float = L, via: np.ndarray | None = None
+    q0: np.ndarray, q1: np.ndarray, lift: float = L, via: np.ndarray | None = None, land: bool = True
 ) -> tuple[np.ndarray, float]:
     """Lift off at ``q0`` by ``lift``, joint-space quintic swing (20 Hz samples; two quintics, at
-    rest at ``via``, when given), approach ``q1`` along its face normal: ``(samples, duration)``.
-    The lines keep the plates clear of the faces they leave/reach."""
-    up, down = _lift(q0, lift), _lift(q1, lift)[::-1]
+    rest at ``via``, when given), approach ``q1`` along its face normal (``land``; otherwise end at
+    ``q1`` itself): ``(samples, duration)``. The lines keep the plates clear of the faces."""
+    up = _lift(q0, lift)
+    down = _lift(q1, lift)[::-1] if land else q1[None]
     knots = [up[-1], down[0]] if via is None else [up[-1], via, down[0]]
     swing = [_quintic_samples(a, b) for a, b in zip(knots[:-1], knots[1:], strict=True)]
     lines = sum(_duration(x) for x in (up, down) if len(x) > 1)
     return np.concatenate([up, *(qs for qs, _ in swing), down]), sum(T for _, T in swing) + lines
+
+
+def _best_swing(
+    root: np.ndarray, q0: np.ndarray, ends: list[tuple[int, np.ndarray]], cubes: np.ndarray, land: bool
+) -> tuple[int, float, int, np.ndarray, np.ndarray, float]:
+    """The swing from ``q0`` to one of ``ends`` (``(roll, q)``) with the fewest colliding samples,
+    then the least joint travel: ``(hits, travel, roll, q_end, samples, duration)``. Higher lifts and
+    then via postures are tried only while every simpler swing touches the structure."""
+    options = []
+
+    def add(r: int, q1: np.ndarray, lift: float, via: np.ndarray | None = None) -> None:
+        qs, T = _swing_samples(q0, q1, lift, via, land)
+        hits = int(chain_collides(root, qs[1:-1], cubes).sum())
+        options.append((hits, float(np.abs(np.diff(qs, axis=0)).sum()), r, q1, qs, T))
+
+    for lift in LIFTS_M:
+        for r, q1 in ends:
+            add(r, q1, lift)
+        if min(o[0] for o in options) == 0:
+            break
+    if min(o[0] for o in options) > 0:  # every direct swing touches: rest at a via posture
+        for _, _, r, q1, _, _ in sorted(options, key=lambda o: o[:3])[:3]:
+            for via in _via_points(_lift(q0)[-1], _lift(q1)[-1] if land else q1):
+                add(r, q1, L, via)
+    return min(options, key=lambda o: o[:3])
 
 
 def _via_points(a: np.ndarray, b: np.ndarray) -> list[np.ndarray]:
@@ -154,7 +180,6 @@ def walk(
     stats: dict[str, Any] = dict(steps=0, nodes=list(nodes), time_s=0.0, joint_travel_rad=0.0)
     stats["collision_samples"] = 0
     for b in nodes[1:]:
-        options = []
         steps = [
             (r, q_step)
             for r in range(4)
@@ -163,20 +188,7 @@ def walk(
         ]
         if not steps:
             raise _WalkError(f"no collision-free step onto surface node {b}")
-        for lift in LIFTS_M:  # a higher lift only when every lower swing touches the structure
-            for r, q_step in steps:
-                qs, T = _swing_samples(q, q_step, lift)
-                hits = int(chain_collides(root, qs[1:-1], cubes).sum())
-                options.append((hits, float(np.abs(np.diff(qs, axis=0)).sum()), r, q_step, qs, T))
-            if min(o[0] for o in options) == 0:
-                break
-        if min(o[0] for o in options) > 0:  # every direct swing touches: rest at a via posture
-            for _, _, r, q_step, _, _ in sorted(options, key=lambda o: o[:3])[:3]:
-                for via in _via_points(_lift(q)[-1], _lift(q_step)[-1]):
-                    qv, Tv = _swing_samples(q, q_step, L, via)
-                    h = int(chain_collides(root, qv[1:-1], cubes).sum())
-                    options.append((h, float(np.abs(np.diff(qv, axis=0)).sum()), r, q_step, qv, Tv))
-        _, _, _, q_step, qs, T = min(options, key=lambda o: o[:3])
+        _, _, _, q_step, qs, T = _best_swing(root, q, steps, cubes, land=True)
         _account(root, qs, T, cubes, stats)
         new_root = smap.foothold(b, 0)
         q, root = reroot(q_step, root, new_root), new_root
@@ -368,12 +380,9 @@ def _execute_plan(
                 break
             assert np.allclose(root, setup.base_pose), "the walk must end on the carry's base frame"
             # The free foot swings from where it is to the carry's start pose P1.
-            up = _lift(q)
-            T_swing = _duration(np.stack([up[-1], setup.init_qpos]))
-            t = np.linspace(0.0, T_swing, max(2, int(math.ceil(T_swing * 20)) + 1))
-            qs = np.concatenate([up, quintic_eval(quintic(up[-1], setup.init_qpos, T_swing), t)[0]])
-            T_up = _duration(up) if len(up) > 1 else 0.0
-            _account(root, qs, T_swing + T_up, np.asarray(config.cells, dtype=float) * L, walk_stats)
+            cubes = np.asarray(config.cells, dtype=float) * L
+            _, _, _, _, qs, T = _best_swing(root, q, [(0, setup.init_qpos)], cubes, land=False)
+            _account(root, qs, T, cubes, walk_stats)
         row["walk"] = walk_stats
         res = _carry(task, config, setup, frames)
         row.update({k: v for k, v in res.items() if k not in ("poses", "q_end", "docked")})

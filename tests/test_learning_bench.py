@@ -127,3 +127,40 @@ def test_figures_are_drawn_from_the_log(tmp_path: Path) -> None:
     out = plot_all(path, tmp_path)
     assert [p.name for p in out] == [CURVES, PER_STEP]
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in out)
+
+
+def test_quick_bench_trains_evaluates_and_reuses_its_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    from maniskill_recon.cli import main
+
+    runs, out = tmp_path / "runs", tmp_path / "lb"
+    argv = [
+        "bench",
+        "learning",
+        "--quick",
+        "--algos",
+        "a3c",
+        "--seeds",
+        "1",
+        "--total-steps",
+        "200",
+        "--runs-dir",
+        str(runs),
+        "--out-dir",
+        str(out),
+        "--beam-time",
+        "0.2",
+    ]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    for method in ("method=il ", "method=a3c ", "method=il+a3c ", "method=il+a3c beam "):
+        assert method in printed
+    assert not out.exists()  # --quick writes no leaderboard
+    summary = runs / "a3c-il-s1" / "summary.json"
+    history = json.loads(summary.read_text())["history"]
+    assert history[0]["step"] == 0 and history[-1]["step"] >= 200  # the curve starts at the IL policy
+    stamp = summary.stat().st_mtime_ns
+    assert main(argv) == 0  # finished runs and their held-out results are reused, not retrained
+    assert summary.stat().st_mtime_ns == stamp
+    assert (runs / "a3c-il-s1" / "heldout.json").exists()

@@ -87,6 +87,12 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("plan", help="recon-plan/1 file")
     se.add_argument("--video", help="write an mp4 of the carries here")
     se.add_argument("--report", help="write the execution report JSON here (atomically)")
+    se.add_argument(
+        "--walking",
+        choices=["physical", "kinematic"],
+        default="kinematic",
+        help="only plan the walks (default) or simulate them too; the carries are always simulated",
+    )
     return p
 
 
@@ -200,7 +206,7 @@ def _cmd_execute(args: argparse.Namespace) -> int:
     task, plan = _load_task_and_plan(args)
     from maniskill_recon.sim.execute import execute_plan  # loads SAPIEN: only after the input is good
 
-    result = execute_plan(task, plan, video=args.video, report=args.report)
+    result = execute_plan(task, plan, video=args.video, report=args.report, walking=args.walking)
     if result["failed_move"] is not None:
         print(f"move {result['failed_move']}: {result['reason']}", file=sys.stderr)
         return EXIT_BAD_PLAN

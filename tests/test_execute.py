@@ -97,7 +97,7 @@ def test_count_executable_with_walking() -> None:
 def test_role_swap_rerooting_keeps_the_arm_shape() -> None:
     from maniskill_recon.kinematics import fk
     from maniskill_recon.motion import face_frame, joint_positions
-    from maniskill_recon.sim.execute import reroot
+    from maniskill_recon.sim.walking import reroot
 
     root = face_frame((0, 0, 0), 4)
     rng = np.random.default_rng(0)
@@ -127,9 +127,35 @@ def test_cli_executes_a_plan_and_docks_every_module(tmp_path: Path) -> None:
         assert m["structure_contacts"]["steps"] == 0  # the planned carries touch nothing
         assert m["max_tracking_error_rad"] < 0.05
         assert m["walk"]["collision_samples"] == 0  # lifted swings clear the structure (chain model)
+        assert not m["walk"]["physics"]  # planned, not simulated
     final = out["final"]
     assert final["target_reached"] and final["within_tolerance"]
     assert final["max_pos_error_m"] <= 2e-3 and final["max_angle_error_deg"] <= 0.5
+
+
+def test_contacts_are_counted_for_prefixed_sub_scene_actors() -> None:
+    from maniskill_recon.sim.execute import _is_module
+
+    assert _is_module("scene-0_module_12") and _is_module("module_3")
+    assert not _is_module("link4") and not _is_module("scene-0_goal_marker")
+
+
+def test_physical_walking_simulates_every_swing_and_stops_on_a_missed_foothold() -> None:
+    """On example-L4 the simulated walk before move 1 jams: the arm folds onto itself in a posture
+    the link-axis model passes (known limitation, see the README). The run must say so and leave
+    move 0's result in place."""
+    from maniskill_recon.sim.execute import execute_plan
+
+    task = bundled_task("example-L4")
+    p = best_plan(task)
+    out = execute_plan(task, p, walking="physical")
+    assert out["walking"] == "physical" and not out["success"]
+    assert out["failed_move"] == 1 and out["reason"].startswith("walking: foot_b ended")
+    after = task.initial.apply(p.moves[0])
+    assert [r["cell"] for r in out["final"]["structure"]] == [list(c) for c in after.cells]
+    assert max(r["pos_error_m"] for r in out["final"]["structure"]) < 1e-6
+    with pytest.raises(ValueError, match="walking must be 'physical' or 'kinematic'"):
+        execute_plan(task, p, walking="teleport")
 
 
 def test_a_non_executable_move_stops_and_leaves_the_structure(

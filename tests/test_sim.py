@@ -24,7 +24,7 @@ from mani_skill.utils.structs import Pose
 
 import maniskill_recon.sim  # noqa: F401  (registers walker5 and SpacecraftHandling-v1)
 from maniskill_recon.assets import ASSETS_DIR, default_task
-from maniskill_recon.kinematics import JOINT_LIMITS_RAD, MODULE_EDGE_M, fk
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD, MODULE_EDGE_M, fk, ik
 from maniskill_recon.model import Move
 from maniskill_recon.model.orientation import DIRECTION_VECTORS, ROTATION_FACES, ROTATION_MATRICES
 from maniskill_recon.sim import SpacecraftHandlingEnv, plan_handling
@@ -166,6 +166,27 @@ def test_compose_raw_poses_equals_maniskill_pose_product() -> None:
     assert torch.allclose(out[:, :3], ref[:, :3], atol=1e-5)
     sign = torch.sign((out[:, 3:] * ref[:, 3:]).sum(-1, keepdim=True))  # q and -q are one rotation
     assert torch.allclose(sign * out[:, 3:], ref[:, 3:], atol=1e-5)
+
+
+def test_walk_step_env_docks_foot_b_on_the_foothold() -> None:
+    from maniskill_recon.sim.walking import plan_swing
+
+    env = gym.make("SpacecraftWalkStep-v1", robot_init_qpos_noise=0.0, control_mode="pd_joint_pos_vel")
+    try:
+        u = env.unwrapped
+        env.reset(seed=0)
+        assert not bool(u.evaluate()["success"][0])  # the default step starts on another face
+        cubes = np.asarray(default_task().initial.cells, dtype=float) * MODULE_EDGE_M
+        ends = [(0, q) for q in ik(np.linalg.inv(u.base_pose) @ u.foothold)]
+        hits, q_end, swing = plan_swing(u.base_pose, u.init_qpos, ends, cubes, land=True)
+        assert hits == 0
+        np.testing.assert_allclose(u.base_pose @ fk(q_end), u.foothold, atol=1e-9)
+        for a in swing.targets(1.0 / u.CONTROL_FREQ).astype(np.float32):
+            _, reward, _, _, info = env.step(a)
+        assert bool(info["success"][0]) and float(info["foot_to_target_dist"][0]) < 1e-3
+        assert float(reward[0]) == 1.0  # the (default) normalised dense reward at success
+    finally:
+        env.close()
 
 
 def test_reset_and_zero_actions_leave_the_structure_in_place() -> None:

@@ -48,9 +48,12 @@ COLUMNS = [
     "sim_to_wall",
     "max_tracking_error_rad",
     "contact_steps",
+    "walk_contact_steps",
+    "walk_max_tracking_error_rad",
     "max_impulse",
     "pos_error_mm",
     "angle_error_deg",
+    "reason",
 ]
 
 
@@ -73,9 +76,10 @@ def _plan_row(task: Task, name: str, time_limit: float, seed: int) -> tuple[dict
     return row, p
 
 
-def _exec_rows(report: dict[str, Any]) -> list[dict[str, Any]]:
+def _exec_rows(report: dict[str, Any], per_move: bool = True) -> list[dict[str, Any]]:
     rows = []
     for m in report["moves"]:
+        walk = m.get("walk", {})
         contacts = m.get("structure_contacts", {})
         rows.append(
             dict(
@@ -83,7 +87,9 @@ def _exec_rows(report: dict[str, Any]) -> list[dict[str, Any]]:
                 planner="arm_aware",
                 moves=1,
                 success=m["success"],
-                walking_steps=m.get("walk", {}).get("steps"),
+                walking_steps=walk.get("steps"),
+                walk_contact_steps=walk.get("contact_steps"),
+                walk_max_tracking_error_rad=walk.get("max_tracking_error_rad"),
                 arm_path_m=m.get("foot_b_path_m"),
                 joint_travel_rad=m.get("joint_travel_rad"),
                 sim_time_s=m.get("sim_time_s"),
@@ -103,9 +109,11 @@ def _exec_rows(report: dict[str, Any]) -> list[dict[str, Any]]:
         vals = [r[key] for r in done if r[key] is not None]
         return max(vals) if vals else None
 
+    if not per_move:
+        rows = []
     rows.append(
         dict(
-            row="execution total",
+            row=f"execution total ({report['walking']} walking)",
             planner="arm_aware",
             moves=report["moves_done"],
             success=report["success"],
@@ -117,10 +125,13 @@ def _exec_rows(report: dict[str, Any]) -> list[dict[str, Any]]:
             sim_to_wall=tot["sim_to_wall"],
             max_tracking_error_rad=mx("max_tracking_error_rad"),
             contact_steps=sum(r["contact_steps"] or 0 for r in done),
+            walk_contact_steps=tot["walking_contact_steps"],
+            walk_max_tracking_error_rad=tot["walking_max_tracking_error_rad"],
             max_impulse=mx("max_impulse"),
             pos_error_mm=fin["max_pos_error_m"] * 1e3,
             angle_error_deg=fin["max_angle_error_deg"],
             reaches_target=fin["target_reached"],
+            reason=report["reason"],
         )
     )
     return rows
@@ -140,28 +151,32 @@ def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
             f"{name:9s} moves {row['moves']} (LB {row['lb']})  reaches target {row['reaches_target']}  "
             f"executable {row['executable']}  walking {row['walking_steps']}  {row['plan_wall_s']:.1f} s"
         )
-    report: dict[str, Any] | None = None
+    reports: dict[str, dict[str, Any]] = {}
     if plans["arm_aware"] is not None and plans["arm_aware"].moves:
-        report = execute_plan(task, plans["arm_aware"])
-        rows += _exec_rows(report)
-        t = report["totals"]
-        print(
-            f"executed {report['moves_done']}/{report['moves_total']} moves: success {report['success']}"
-            f"  walking {t['walking_steps']}  sim {t['sim_time_s']:.1f} s  wall {t['wall_time_s']:.1f} s"
-            f"  sim/wall {t['sim_to_wall']:.3f}" + (f"  ({report['reason']})" if report["reason"] else "")
-        )
+        for walking in ("physical", "kinematic"):
+            report = reports[walking] = execute_plan(task, plans["arm_aware"], walking=walking)
+            rows += _exec_rows(report, per_move=walking == "physical")
+            t = report["totals"]
+            print(
+                f"{walking} walking: executed {report['moves_done']}/{report['moves_total']} moves: "
+                f"success {report['success']}  walking {t['walking_steps']}  sim {t['sim_time_s']:.1f} s  "
+                f"wall {t['wall_time_s']:.1f} s  sim/wall {t['sim_to_wall']:.3f}"
+                + (f"  ({report['reason']})" if report["reason"] else "")
+            )
     if args.quick:
         return 0
     notes = (
         f"Task {task.name}. 'plan' rows: the lattice plan of each planner (time limit {args.time_limit} s); "
         "executable / walking_steps: count_executable replay with the arm's base tracked (a partial "
         "arm_aware plan is counted when it stopped early; reaches_target is then false). 'move' rows: "
-        "the arm_aware plan executed in SAPIEN (carries physical, pd_joint_pos_vel; walking kinematic); "
-        "arm_path_m is foot_b's path length in the carry; sim_to_wall = simulated / wall-clock time "
-        "(one process, CPU physx)."
+        "the arm_aware plan executed in SAPIEN with every carry and walking swing simulated "
+        "(pd_joint_pos_vel; walk_* columns: the walk before the carry); the last row runs the same plan "
+        "with the walks planned but not simulated. arm_path_m is foot_b's path length in the carry; "
+        "contact_steps count control steps with a link touching a structure module; sim_to_wall = "
+        "simulated / wall-clock time (one process, CPU physx)."
     )
     extra = {
-        "execution": report,
+        "execution": reports,
         "plans": {k: None if v is None else plan_to_dict(v) for k, v in plans.items()},
     }
     write_tables(

@@ -26,7 +26,7 @@ new cell, which for a 16-module structure is most of the map; a rebuild takes ~5
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 from functools import cache
 from typing import Literal
@@ -137,7 +137,9 @@ def chain_samples(q: np.ndarray) -> np.ndarray:
     return start + _SAMPLE_FRAC[:, None] * (end - start)
 
 
-def chain_collides(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) -> np.ndarray:
+def chain_collides(
+    P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray, margin: float = COLLISION_MARGIN_M
+) -> np.ndarray:
     """Collision test of arm configurations against the module cubes.
 
     The arm is modelled as its axis (a polyline through j1..j5) swept by a sphere of radius
@@ -150,6 +152,8 @@ def chain_collides(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) -> 
         P_a: ``(4, 4)`` or ``(..., 4, 4)`` world pose of foot_a.
         q: ``(..., 5)`` joint vectors.
         cube_centres: ``(M, 3)`` world centres of the obstacle cubes (edge ``L``).
+        margin: distance from a cube that counts as a collision (default ``COLLISION_MARGIN_M``;
+            a larger one asks for clearance).
 
     Returns:
         ``(...)`` bool, True where the configuration collides.
@@ -157,7 +161,7 @@ def chain_collides(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) -> 
     P_a = np.asarray(P_a, dtype=float)
     pts = chain_samples(q) @ np.swapaxes(P_a[..., :3, :3], -1, -2) + P_a[..., None, :3, 3]
     hit = np.zeros(pts.shape[:-2], dtype=bool)
-    margin2 = COLLISION_MARGIN_M**2
+    margin2 = margin**2
     for c in np.asarray(cube_centres, dtype=float).reshape(-1, 3):
         gap = np.maximum(np.abs(pts - c) - L / 2, 0.0)
         hit |= np.any(np.einsum("...i,...i->...", gap, gap) < margin2, axis=-1)
@@ -267,7 +271,11 @@ class SurfaceMap:
         return -(-self.manhattan(a, b) // max_step_manhattan())
 
     def path(
-        self, start: int, goal: int, heuristic: Literal["admissible", "paper"] = "admissible"
+        self,
+        start: int,
+        goal: int,
+        heuristic: Literal["admissible", "paper"] = "admissible",
+        avoid: Collection[tuple[int, int]] = (),
     ) -> list[int]:
         """Shortest foothold sequence from ``start`` to ``goal`` (node ids, both included), by A*.
 
@@ -276,8 +284,9 @@ class SurfaceMap:
         top face to top face three modules along, cost 1 but h = 3), so A* with it may return a
         longer path. The default divides by that bound and rounds up, which is admissible and
         consistent (adjacent nodes differ by at most one), so the path is shortest.
-        ``heuristic="paper"`` keeps the paper's version. Raises ``networkx.NetworkXNoPath``
-        when the goal cannot be reached.
+        ``heuristic="paper"`` keeps the paper's version. ``avoid``: edges left out (a step the
+        arm cannot swing). Raises ``networkx.NetworkXNoPath`` when the goal cannot be reached.
         """
         h = self.admissible_h if heuristic == "admissible" else self.manhattan
-        return nx.astar_path(self.graph, start, goal, heuristic=h, weight="weight")
+        graph = nx.restricted_view(self.graph, [], list(avoid)) if avoid else self.graph
+        return nx.astar_path(graph, start, goal, heuristic=h, weight="weight")

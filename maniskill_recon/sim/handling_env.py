@@ -1,9 +1,7 @@
 """``SpacecraftHandling-v1``: the walking arm carries one module to its next lattice pose.
 
-Lattice -> world: cell ``c`` is centred at ``c * L`` (``L = MODULE_EDGE_M``) and a module with
-orientation ``o`` has rotation ``ROTATION_MATRICES[o]`` (local -> world), as in
-:mod:`maniskill_recon.motion.surface_map`. Feet dock on a face with outward normal ``n`` at face
-centre ``c`` with their frame at ``c`` and ``z = n``.
+The structure, the arm's mounting, collision groups and cameras come from
+:class:`~maniskill_recon.sim.structure_env.SpacecraftStructureEnv` (lattice and face frames there).
 
 The geometric set-up of the episode (where the arm stands, which face of the module it grasps, the
 joint path) is solved once, in numpy, by :func:`plan_handling`; the environment only simulates it.
@@ -16,45 +14,14 @@ import os
 from typing import Any
 
 import numpy as np
-import sapien
 import torch
-from mani_skill.envs.sapien_env import BaseEnv
-from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import sapien_utils
 from mani_skill.utils.registration import register_env
-from mani_skill.utils.structs import Actor, Pose
-from mani_skill.utils.structs.types import SceneConfig, SimConfig
+from mani_skill.utils.structs import Pose
 
-from maniskill_recon.kinematics import JOINT_LIMITS_RAD
 from maniskill_recon.model import Move, Task
 from maniskill_recon.motion import joint_positions
-from maniskill_recon.sim.agent import Walker5
-from maniskill_recon.sim.handling_plan import (
-    MESH_DIR,
-    L,
-    best_first_move,
-    plan_handling,
-    pose_matrix,
-    resolve_task,
-)
-
-
-def _sapien_pose(T: np.ndarray) -> sapien.Pose:
-    return sapien.Pose(np.asarray(T, dtype=np.float32))
-
-
-def _raw_pose(T: np.ndarray) -> np.ndarray:
-    """``[x, y, z, qw, qx, qy, qz]`` of a 4x4 transform (ManiSkill's raw pose layout)."""
-    pose = _sapien_pose(T)
-    return np.concatenate([pose.p, pose.q])
-
-
-def _quat_angle(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
-    """Rotation angle between unit quaternions (wxyz, ``(B, 4)``); atan2 is exact near zero."""
-    w = torch.abs(torch.sum(q1 * q2, dim=-1))
-    # |vector part of conj(q1) * q2|: w1 v2 - w2 v1 - v1 x v2.
-    v = q1[:, :1] * q2[:, 1:] - q2[:, :1] * q1[:, 1:] - torch.linalg.cross(q1[:, 1:], q2[:, 1:])
-    return 2.0 * torch.atan2(torch.linalg.norm(v, dim=-1), w)
+from maniskill_recon.sim.handling_plan import L, best_first_move, plan_handling, resolve_task
+from maniskill_recon.sim.structure_env import SpacecraftStructureEnv, quat_angle, raw_pose
 
 
 def compose_raw_poses(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -70,7 +37,7 @@ def compose_raw_poses(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 @register_env("SpacecraftHandling-v1", max_episode_steps=1000)
-class SpacecraftHandlingEnv(BaseEnv):
+class SpacecraftHandlingEnv(SpacecraftStructureEnv):
     """
     **Task Description:**
     A modular spacecraft (0.5 m cube modules on an integer lattice, from a recon-task/1 file;
@@ -101,21 +68,10 @@ class SpacecraftHandlingEnv(BaseEnv):
     GPU buffers. The GPU path is untested (it was written on a machine without a GPU).
     """
 
-    SUPPORTED_ROBOTS = ["walker5"]
-    agent: Walker5
-
     SUCCESS_POS_TOL = 2e-3
     SUCCESS_ANGLE_TOL = math.radians(0.5)
     LATCH_POS_TOL = 5e-3
     LATCH_ANGLE_TOL = math.radians(2.0)
-    SIM_FREQ = 100
-    CONTROL_FREQ = 20
-    #: PhysX collision groups 0/1: shapes A, B collide iff ``A.g0 & B.g1 or B.g0 & A.g1``. Links
-    #: (1, 0b11) meet each other, the feet (default 1, 1) and structure modules (0b10, 0); feet
-    #: and modules never meet: the plates sit flush on faces by design. The carried module (0, 0)
-    #: meets nothing: it is moved kinematically, and a contact with the arm carrying it would be
-    #: an unbounded force fed back through the arm (the planner keeps the two apart instead).
-    LINK_GROUPS, MODULE_GROUPS, CARRIED_GROUPS = (1, 0b11), (0b10, 0), (0, 0)
     MAX_REWARD = 4.0
 
     def __init__(
@@ -134,88 +90,24 @@ class SpacecraftHandlingEnv(BaseEnv):
         elif isinstance(move, dict):
             move = Move.from_dict(move)
         self.setup = plan_handling(self.task.initial, move, base_face)
-        self.robot_init_qpos_noise = robot_init_qpos_noise
-        kwargs.setdefault("sim_backend", "physx_cpu")
-        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+        self.base_pose, self.carried_index = self.setup.base_pose, self.setup.module_index
+        super().__init__(*args, robot_uids=robot_uids, robot_init_qpos_noise=robot_init_qpos_noise, **kwargs)
 
-    # -- configuration ------------------------------------------------------------------------
-    @property
-    def _default_sim_config(self) -> SimConfig:
-        # spacing: sub-scenes on the GPU backend must not overlap (structure plus a 2.5 m arm).
-        return SimConfig(
-            sim_freq=self.SIM_FREQ,
-            control_freq=self.CONTROL_FREQ,
-            spacing=20.0,
-            scene_config=SceneConfig(gravity=np.zeros(3)),
-        )
-
-    def _view(self, side: tuple[float, float, float], fov: float) -> Pose:
-        """Camera from ``side`` tilted towards the base normal (where the arm stands), far enough
-        that structure, goal and the arm's key poses fit in ``fov``."""
+    def _view_points(self) -> np.ndarray:
         s = self.setup
         joints = joint_positions(s.path.q_key).reshape(-1, 3) @ s.base_pose[:3, :3].T + s.base_pose[:3, 3]
-        pts = np.vstack([np.array(self.task.initial.cells, dtype=float) * L, s.goal_pose[:3, 3], joints])
-        centre = (pts.min(0) + pts.max(0)) / 2
-        radius = float(np.linalg.norm(pts - centre, axis=1).max()) + L / 2
-        d = np.asarray(side, dtype=float) + 0.8 * s.base_pose[:3, 2]
-        eye = centre + d / np.linalg.norm(d) * radius / math.sin(fov / 2)
-        return sapien_utils.look_at(eye=eye, target=centre)
-
-    @property
-    def _default_sensor_configs(self) -> list[CameraConfig]:
-        pose = self._view((1.0, -1.0, 0.3), 1.0)
-        return [CameraConfig("base_camera", pose=pose, width=128, height=128, fov=1.0, near=0.01, far=100)]
-
-    @property
-    def _default_human_render_camera_configs(self) -> CameraConfig:
-        pose = self._view((1.2, -0.9, 0.4), 1.0)
-        return CameraConfig("render_camera", pose=pose, width=512, height=512, fov=1.0, near=0.01, far=100)
+        return np.vstack([s.goal_pose[None, :3, 3], joints])
 
     # -- loading ------------------------------------------------------------------------------
-    def _load_agent(self, options: dict) -> None:
-        # foot_a's frame is the base face frame: the URDF root frame is foot_a's frame.
-        super()._load_agent(options, _sapien_pose(self.setup.base_pose))
-        for link in self.agent.robot.links:
-            if link.name not in ("foot_a", "foot_b"):
-                for group, value in enumerate(self.LINK_GROUPS):
-                    link.set_collision_group(group, value)
-
     def _load_scene(self, options: dict) -> None:
-        cfg = self.task.initial
-        self.modules: list[Actor] = []
-        for mid, mtype, cell, orient in zip(cfg.ids, cfg.types, cfg.cells, cfg.orientations, strict=True):
-            builder = self.scene.create_actor_builder()
-            builder.add_box_collision(half_size=[L / 2] * 3)
-            mesh = MESH_DIR / f"module_{mtype}.glb"
-            builder.add_visual_from_file(str(mesh if mesh.exists() else MESH_DIR / "module_generic.glb"))
-            builder.initial_pose = _sapien_pose(pose_matrix(cell, orient))
-            actor = builder.build_kinematic(name=f"module_{mid}")
-            carried = len(self.modules) == self.setup.module_index
-            for group, value in enumerate(self.CARRIED_GROUPS if carried else self.MODULE_GROUPS):
-                actor.set_collision_group(group, value)
-            self.modules.append(actor)
+        self._build_modules()
         self.carried = self.modules[self.setup.module_index]
-        # Translucent ghost at the target: for videos only, hidden from the sensor camera.
-        ghost = self.scene.create_actor_builder()
-        ghost.add_box_visual(
-            half_size=[L / 2 * 1.01] * 3,
-            material=sapien.render.RenderMaterial(base_color=[0.1, 0.9, 0.2, 0.3]),
-        )
-        ghost.initial_pose = _sapien_pose(self.setup.goal_pose)
-        self.goal_marker = ghost.build_kinematic(name="goal_marker")
-        self._hidden_objects.append(self.goal_marker)
-
-        def batch(x: np.ndarray) -> torch.Tensor:
-            return torch.as_tensor(np.asarray(x, dtype=np.float32), device=self.device)
-
         s = self.setup
-        self._module_poses = [
-            batch(_raw_pose(pose_matrix(c, o))) for c, o in zip(cfg.cells, cfg.orientations, strict=True)
-        ]
-        self._goal = batch(_raw_pose(s.goal_pose))
-        self._grasp_pos = batch(s.grasp_frames[0, :3, 3])
-        self._grasp_rot = batch(s.grasp_frames[:, :3, :3])  # (4 rolls, 3, 3)
-        self._module_in_foot = batch(np.stack([_raw_pose(T) for T in s.module_in_foot]))
+        self.goal_marker = self._ghost("goal_marker", [L / 2 * 1.01] * 3, s.goal_pose, (0.1, 0.9, 0.2, 0.3))
+        self._goal = self._tensor(raw_pose(s.goal_pose))
+        self._grasp_pos = self._tensor(s.grasp_frames[0, :3, 3])
+        self._grasp_rot = self._tensor(s.grasp_frames[:, :3, :3])  # (4 rolls, 3, 3)
+        self._module_in_foot = self._tensor(np.stack([raw_pose(T) for T in s.module_in_foot]))
         self._grasped = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self._docked = torch.zeros_like(self._grasped)
         self._roll = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
@@ -223,14 +115,8 @@ class SpacecraftHandlingEnv(BaseEnv):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
         with torch.device(self.device):
             b = len(env_idx)
-            for actor, raw in zip(self.modules, self._module_poses, strict=True):
-                actor.set_pose(Pose.create(raw.repeat(b, 1)))
+            self._reset_structure_and_arm(b, self.setup.init_qpos)
             self.goal_marker.set_pose(Pose.create(self._goal.repeat(b, 1)))
-            self.agent.robot.set_pose(_sapien_pose(self.setup.base_pose))
-            q0 = torch.as_tensor(self.setup.init_qpos, dtype=torch.float32).repeat(b, 1)
-            q0 = q0 + self.robot_init_qpos_noise * torch.randn((b, 5))
-            lo, hi = (torch.tensor(v, dtype=torch.float32) for v in zip(*JOINT_LIMITS_RAD, strict=True))
-            self.agent.reset(torch.clamp(q0, lo, hi))
             self._grasped[env_idx] = False
             self._docked[env_idx] = False
 
@@ -284,7 +170,7 @@ class SpacecraftHandlingEnv(BaseEnv):
     def _goal_errors(self) -> tuple[torch.Tensor, torch.Tensor]:
         pose = self.carried.pose
         goal = self._goal.expand(len(pose.p), 7)
-        return torch.linalg.norm(pose.p - goal[:, :3], dim=-1), _quat_angle(pose.q, goal[:, 3:])
+        return torch.linalg.norm(pose.p - goal[:, :3], dim=-1), quat_angle(pose.q, goal[:, 3:])
 
     # -- task interface -----------------------------------------------------------------------
     def evaluate(self) -> dict[str, torch.Tensor]:

@@ -113,19 +113,27 @@ def _duration(q: np.ndarray) -> float:
     return max(1.0, 1.2 * 1.875 * float(np.max(travel / np.asarray(JOINT_VELOCITY_RAD_S))))
 
 
+def self_collides(q: np.ndarray) -> np.ndarray:
+    """``(N,)`` whether each configuration of ``q`` (``(N, 5)``) brings two links, or a foot and a
+    link, closer than their radii allow (neighbouring links excepted: their joint keeps them apart)."""
+    q = np.atleast_2d(q)
+    J = joint_positions(q)
+    links = J[:, :-1, None] + _T[:, None] * (J[:, 1:, None] - J[:, :-1, None])  # (N, 4, 25, 3)
+    sets = [links[:, k] for k in range(4)] + [J[:, :1], J[:, 4:]]
+    hit = np.zeros(len(q), dtype=bool)
+    for a, b, gap in _SELF_PAIRS:
+        close = np.linalg.norm(sets[a][:, :, None] - sets[b][:, None], axis=-1) < gap
+        hit |= close.any(axis=(1, 2))
+    return hit
+
+
 def _collides(q: np.ndarray, P_base: np.ndarray, obstacles: np.ndarray, in_foot: np.ndarray) -> bool:
     """Whether any configuration ``q`` (``(N, 5)``) collides: links with the other modules
     (:func:`chain_collides`), links and feet with each other, links with the carried module (held
     at ``in_foot`` in foot_b's frame), or the carried module with the other modules (shell points
     inside a cube; a cheap approximation that misses grazing corner contacts)."""
-    if chain_collides(P_base, q, obstacles).any():
+    if chain_collides(P_base, q, obstacles).any() or self_collides(q).any():
         return True
-    J = joint_positions(q)
-    links = J[:, :-1, None] + _T[:, None] * (J[:, 1:, None] - J[:, :-1, None])  # (N, 4, 25, 3)
-    sets = [links[:, k] for k in range(4)] + [J[:, :1], J[:, 4:]]
-    for a, b, gap in _SELF_PAIRS:
-        if (np.linalg.norm(sets[a][:, :, None] - sets[b][:, None], axis=-1) < gap).any():
-            return True
     M = fk_batch(q) @ in_foot  # carried module in foot_a's frame, (N, 4, 4)
     local = np.einsum("nji,nsj->nsi", M[:, :3, :3], chain_samples(q) - M[:, None, :3, 3])
     gap = np.maximum(np.abs(local) - L / 2, 0.0)

@@ -1,0 +1,167 @@
+"""What every spacecraft task shares: the structure in zero gravity and walker5 docked on one face.
+
+:class:`SpacecraftStructureEnv` is the base of ``SpacecraftHandling-v1`` (carry one module) and
+``SpacecraftWalkStep-v1`` (one walking step). It builds the modules of a configuration as kinematic
+actors with per-type meshes, roots the arm's foot_a at a face frame, sets the collision groups and
+the cameras. Subclasses set ``base_pose`` (and ``carried_index`` if a module is carried) before
+``super().__init__`` and say which points the cameras must see (:meth:`_view_points`).
+
+Lattice -> world: cell ``c`` is centred at ``c * L`` (``L = MODULE_EDGE_M``) and a module with
+orientation ``o`` has rotation ``ROTATION_MATRICES[o]`` (local -> world). Feet dock on a face with
+outward normal ``n`` at face centre ``c`` with their frame at ``c`` and ``z = n``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.structs import Actor, Pose
+from mani_skill.utils.structs.types import SceneConfig, SimConfig
+
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD
+from maniskill_recon.model import Task
+from maniskill_recon.sim.agent import Walker5
+from maniskill_recon.sim.handling_plan import MESH_DIR, L, pose_matrix
+
+
+def sapien_pose(T: np.ndarray) -> sapien.Pose:
+    return sapien.Pose(np.asarray(T, dtype=np.float32))
+
+
+def raw_pose(T: np.ndarray) -> np.ndarray:
+    """``[x, y, z, qw, qx, qy, qz]`` of a 4x4 transform (ManiSkill's raw pose layout)."""
+    pose = sapien_pose(T)
+    return np.concatenate([pose.p, pose.q])
+
+
+def quat_angle(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
+    """Rotation angle between unit quaternions (wxyz, ``(B, 4)``); atan2 is exact near zero."""
+    w = torch.abs(torch.sum(q1 * q2, dim=-1))
+    # |vector part of conj(q1) * q2|: w1 v2 - w2 v1 - v1 x v2.
+    v = q1[:, :1] * q2[:, 1:] - q2[:, :1] * q1[:, 1:] - torch.linalg.cross(q1[:, 1:], q2[:, 1:])
+    return 2.0 * torch.atan2(torch.linalg.norm(v, dim=-1), w)
+
+
+class SpacecraftStructureEnv(BaseEnv):
+    """Base class: the structure of ``task.initial`` and walker5 rooted at ``base_pose``."""
+
+    SUPPORTED_ROBOTS = ["walker5"]
+    agent: Walker5
+
+    SIM_FREQ = 100
+    CONTROL_FREQ = 20
+    #: PhysX collision groups 0/1: shapes A, B collide iff ``A.g0 & B.g1 or B.g0 & A.g1``. Links
+    #: (1, 0b11) meet each other, the feet (default 1, 1) and structure modules (0b10, 0); feet
+    #: and modules never meet: the plates sit flush on faces by design. A carried module (0, 0)
+    #: meets nothing: it is moved kinematically, and a contact with the arm carrying it would be
+    #: an unbounded force fed back through the arm (the planner keeps the two apart instead).
+    LINK_GROUPS, MODULE_GROUPS, CARRIED_GROUPS = (1, 0b11), (0b10, 0), (0, 0)
+
+    task: Task
+    base_pose: np.ndarray
+    carried_index: int | None = None
+
+    def __init__(
+        self, *args: Any, robot_uids: str = "walker5", robot_init_qpos_noise: float = 0.02, **kwargs: Any
+    ) -> None:
+        self.robot_init_qpos_noise = robot_init_qpos_noise
+        kwargs.setdefault("sim_backend", "physx_cpu")
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    def _view_points(self) -> np.ndarray:
+        """World points (``(n, 3)``) the cameras must see besides the structure."""
+        return self.base_pose[None, :3, 3]
+
+    # -- configuration ------------------------------------------------------------------------
+    @property
+    def _default_sim_config(self) -> SimConfig:
+        # spacing: sub-scenes on the GPU backend must not overlap (structure plus a 2.5 m arm).
+        return SimConfig(
+            sim_freq=self.SIM_FREQ,
+            control_freq=self.CONTROL_FREQ,
+            spacing=20.0,
+            scene_config=SceneConfig(gravity=np.zeros(3)),
+        )
+
+    def _view(self, side: tuple[float, float, float], fov: float) -> Pose:
+        """Camera from ``side`` tilted towards the base normal (where the arm stands), far enough
+        that the structure and the view points fit in ``fov``."""
+        pts = np.vstack([np.array(self.task.initial.cells, dtype=float) * L, self._view_points()])
+        centre = (pts.min(0) + pts.max(0)) / 2
+        radius = float(np.linalg.norm(pts - centre, axis=1).max()) + L / 2
+        d = np.asarray(side, dtype=float) + 0.8 * self.base_pose[:3, 2]
+        eye = centre + d / np.linalg.norm(d) * radius / math.sin(fov / 2)
+        return sapien_utils.look_at(eye=eye, target=centre)
+
+    @property
+    def _default_sensor_configs(self) -> list[CameraConfig]:
+        pose = self._view((1.0, -1.0, 0.3), 1.0)
+        return [CameraConfig("base_camera", pose=pose, width=128, height=128, fov=1.0, near=0.01, far=100)]
+
+    @property
+    def _default_human_render_camera_configs(self) -> CameraConfig:
+        pose = self._view((1.2, -0.9, 0.4), 1.0)
+        return CameraConfig("render_camera", pose=pose, width=512, height=512, fov=1.0, near=0.01, far=100)
+
+    # -- loading ------------------------------------------------------------------------------
+    def _load_agent(self, options: dict) -> None:
+        # foot_a's frame is the base face frame: the URDF root frame is foot_a's frame.
+        super()._load_agent(options, sapien_pose(self.base_pose))
+        for link in self.agent.robot.links:
+            if link.name not in ("foot_a", "foot_b"):
+                for group, value in enumerate(self.LINK_GROUPS):
+                    link.set_collision_group(group, value)
+
+    def _build_modules(self) -> None:
+        """``self.modules`` (kinematic actors, in configuration order) and their lattice poses."""
+        cfg = self.task.initial
+        self.modules: list[Actor] = []
+        for n, (mid, mtype, cell, orient) in enumerate(
+            zip(cfg.ids, cfg.types, cfg.cells, cfg.orientations, strict=True)
+        ):
+            builder = self.scene.create_actor_builder()
+            builder.add_box_collision(half_size=[L / 2] * 3)
+            mesh = MESH_DIR / f"module_{mtype}.glb"
+            builder.add_visual_from_file(str(mesh if mesh.exists() else MESH_DIR / "module_generic.glb"))
+            builder.initial_pose = sapien_pose(pose_matrix(cell, orient))
+            actor = builder.build_kinematic(name=f"module_{mid}")
+            groups = self.CARRIED_GROUPS if n == self.carried_index else self.MODULE_GROUPS
+            for group, value in enumerate(groups):
+                actor.set_collision_group(group, value)
+            self.modules.append(actor)
+        self._module_poses = [
+            self._tensor(raw_pose(pose_matrix(c, o)))
+            for c, o in zip(cfg.cells, cfg.orientations, strict=True)
+        ]
+
+    def _ghost(
+        self, name: str, half_size: list[float], pose: np.ndarray, color: tuple[float, float, float, float]
+    ) -> Actor:
+        """A translucent marker for videos, hidden from the sensor camera."""
+        builder = self.scene.create_actor_builder()
+        builder.add_box_visual(half_size=half_size, material=sapien.render.RenderMaterial(base_color=color))
+        builder.initial_pose = sapien_pose(pose)
+        ghost = builder.build_kinematic(name=name)
+        self._hidden_objects.append(ghost)
+        return ghost
+
+    def _tensor(self, x: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(x, dtype=np.float32), device=self.device)
+
+    # -- episode start ------------------------------------------------------------------------
+    def _reset_structure_and_arm(self, b: int, q_init: np.ndarray) -> None:
+        """Modules at their lattice poses, the arm rooted at the base at ``q_init`` (plus noise)."""
+        for actor, raw in zip(self.modules, self._module_poses, strict=True):
+            actor.set_pose(Pose.create(raw.repeat(b, 1)))
+        self.agent.robot.set_pose(sapien_pose(self.base_pose))
+        q0 = torch.as_tensor(q_init, dtype=torch.float32).repeat(b, 1)
+        q0 = q0 + self.robot_init_qpos_noise * torch.randn((b, 5))
+        lo, hi = (torch.tensor(v, dtype=torch.float32) for v in zip(*JOINT_LIMITS_RAD, strict=True))
+        self.agent.reset(torch.clamp(q0, lo, hi))

@@ -113,14 +113,12 @@ def _duration(q: np.ndarray) -> float:
     return max(1.0, 1.2 * 1.875 * float(np.max(travel / np.asarray(JOINT_VELOCITY_RAD_S))))
 
 
-def self_collides(q: np.ndarray, points: int = len(_T)) -> np.ndarray:
+def self_collides(q: np.ndarray) -> np.ndarray:
     """``(N,)`` whether each configuration of ``q`` (``(N, 5)``) brings two links, or a foot and a
-    link, closer than their radii allow (neighbouring links excepted: their joint keeps them apart).
-    ``points`` per link axis (25 by default; fewer is a faster, coarser test)."""
+    link, closer than their radii allow (neighbouring links excepted: their joint keeps them apart)."""
     q = np.atleast_2d(q)
     J = joint_positions(q)
-    t = _T if points == len(_T) else np.linspace(0.0, 1.0, points)
-    links = J[:, :-1, None] + t[:, None] * (J[:, 1:, None] - J[:, :-1, None])  # (N, 4, points, 3)
+    links = J[:, :-1, None] + _T[:, None] * (J[:, 1:, None] - J[:, :-1, None])  # (N, 4, 25, 3)
     sets = [links[:, k] for k in range(4)] + [J[:, :1], J[:, 4:]]
     hit = np.zeros(len(q), dtype=bool)
     for a, b, gap in _SELF_PAIRS:

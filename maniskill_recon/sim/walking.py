@@ -26,7 +26,7 @@ import numpy as np
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, ik
 from maniskill_recon.model import Configuration
 from maniskill_recon.motion import chain_collides, joint_positions, quintic, quintic_eval
-from maniskill_recon.motion.surface_map import SurfaceMap
+from maniskill_recon.motion.surface_map import COLLISION_MARGIN_M, SurfaceMap
 from maniskill_recon.motion.trajectory import _sample_times, cartesian_line, translated
 from maniskill_recon.sim.handling_plan import L, _duration, _inv, self_collides
 
@@ -34,10 +34,10 @@ from maniskill_recon.sim.handling_plan import L, _duration, _inv, self_collides
 LIFTS_M = (L, 2 * L, 3 * L)
 #: Joint-position match required by the role swap (the reversed chain must be the same arm).
 REROOT_TOL_M = 1e-6
-#: Points per link axis of the self-collision test of swings (9: ~10 cm apart, under the 17 cm gap).
-SELF_POINTS = 9
+#: Clearance preferred (not required) beyond the collision model's margin.
+SWING_CLEARANCE_M = 0.03
 #: Detours (A* without a step whose swing touches something) tried in one walk.
-MAX_DETOURS = 3
+MAX_DETOURS = 4
 #: Control steps holding the last target at the end of a simulated swing (the PD loop settles).
 SETTLE_STEPS = 10
 
@@ -155,9 +155,14 @@ def plan_swing(
     def add(q1: np.ndarray, height: float, via: np.ndarray | None = None) -> None:
         sw = make_swing(q0, q1, height, via, land)
         inner = sw.samples[1:-1]
-        hits = int((chain_collides(root, inner, cubes) | self_collides(inner, SELF_POINTS)).sum())
+        selfish = self_collides(inner)
+        hits = int((chain_collides(root, inner, cubes) | selfish).sum())
+        # tie-break: fewer samples within SWING_CLEARANCE_M more (the PD loop lags ~2 cm at the tip)
+        near = int(
+            (chain_collides(root, inner, cubes, COLLISION_MARGIN_M + SWING_CLEARANCE_M) | selfish).sum()
+        )
         travel = float(np.abs(np.diff(sw.samples, axis=0)).sum())
-        options.append((hits, travel, len(options), q1, sw))
+        options.append((hits, near, travel, len(options), q1, sw))
 
     for height in LIFTS_M:
         for _, q1 in ends:
@@ -165,10 +170,10 @@ def plan_swing(
         if min(o[0] for o in options) == 0:
             break
     if min(o[0] for o in options) > 0:  # every direct swing touches: rest at a via posture
-        for *_, q1, _ in sorted(options, key=lambda o: o[:3])[:1]:
+        for *_, q1, _ in sorted(options, key=lambda o: o[:4])[:3]:
             for via in via_points(lift(q0)[-1], lift(q1)[-1] if land else q1):
                 add(q1, L, via)
-    hits, _, _, q_end, sw = min(options, key=lambda o: o[:3])
+    hits, _, _, _, q_end, sw = min(options, key=lambda o: o[:4])
     return hits, q_end, sw
 
 
@@ -196,7 +201,7 @@ def account(
     stats["time_s"] += swing.duration
     stats["joint_travel_rad"] += float(np.abs(np.diff(swing.samples, axis=0)).sum())
     stats["collision_samples"] += int(chain_collides(root, inner, cubes).sum())
-    stats["self_collision_samples"] += int(self_collides(inner, SELF_POINTS).sum())
+    stats["self_collision_samples"] += int(self_collides(inner).sum())
     if physics is not None:
         stats["physics"].append(physics)
 

@@ -143,7 +143,7 @@ def test_sac_from_scratch_learns_depth_1_2(tmp_path: Path) -> None:
 def test_sac_checkpoint_round_trip_and_resume(tmp_path: Path) -> None:
     kw = dict(learning_starts=64, batch_size=32, eval_interval=160, eval_episodes=8, save_buffer=True)
     first = sac.main(sac_args(tmp_path, total_steps=320, **kw))
-    assert first["step"] == 320 and [h["step"] for h in first["history"]] == [160, 320]
+    assert first["step"] == 320 and [h["step"] for h in first["history"]] == [0, 160, 320]  # 0: the start
     restored = sac.SAC(sac_args(tmp_path), SequencePolicy())
     assert restored.load(tmp_path) == 320
     assert restored.alpha == pytest.approx(first["alpha"])

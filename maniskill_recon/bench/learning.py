@@ -40,6 +40,7 @@ from maniskill_recon.assets import default_task, generalisation_task
 from maniskill_recon.bench.learning_stats import COLUMNS, NOTES, aggregate, first_step_reaching
 from maniskill_recon.bench.provenance import git_commit, provenance, write_tables
 from maniskill_recon.model.errors import ReconError
+from maniskill_recon.model.files import write_json_atomic
 from maniskill_recon.model.generators import random_task, scramble
 from maniskill_recon.model.task import Task
 from maniskill_recon.policies.rollout import evaluate_tasks, set_torch_threads
@@ -165,7 +166,7 @@ def train_all(
         if _finished(run_dir, cmd, algo, total_steps):
             continue
         run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "bench.json").write_text(json.dumps({"command": cmd, "commit": git_commit()}, indent=1))
+        write_json_atomic(run_dir / "bench.json", {"command": cmd, "commit": git_commit()})
         resume = algo != "il" and (run_dir / "policy.safetensors").exists()
         todo.append((algo, cmd + (["--resume"] if resume else []), run_dir / "train.log"))
     stages = [[t for t in todo if t[0] == "il"], [t for t in todo if t[0] != "il"]]
@@ -221,7 +222,7 @@ def evaluate_run(
                 "lb": [t.lower_bound() for t in tasks],
                 "wall_s": [r.wall_s for r in res],
             }
-    cache.write_text(json.dumps({"key": key, "result": result}))
+    write_json_atomic(cache, {"key": key, "result": result})
     return result
 
 

@@ -143,11 +143,8 @@ def carry_to(
     orients = _orientations(task, config, i, cell, o_goal)
     budget = check.checks + CHECKS_PER_GOAL
     for o in orients:
-        try:
-            move = move_to(config, i, cell, o)
-        except ValueError:
-            return None
-        if config.illegal_reason(move) is not None:
+        move = _legal_move(config, i, cell, o)
+        if move is None:
             return None
         ok, det = check(config, move, base)
         if ok:
@@ -173,6 +170,15 @@ def carry_to(
     return None
 
 
+def _legal_move(config: Configuration, i: int, cell: Cell, o: int) -> Move | None:
+    """The move docking module ``i`` into ``cell`` with orientation ``o``, or None when illegal."""
+    try:
+        move = move_to(config, i, cell, o)
+    except ValueError:  # the cell does not touch the rest of the structure
+        return None
+    return move if config.illegal_reason(move) is None else None
+
+
 def _relay(
     config: Configuration,
     base: int | None,
@@ -184,19 +190,16 @@ def _relay(
     check: RelayChecker,
 ) -> list[Carry] | None:
     """Module ``i`` to ``(x, ox)``, then into ``cell`` (one of ``orients``), both executable."""
-    try:
-        first = move_to(config, i, x, ox)
-    except ValueError:
-        return None
-    if config.illegal_reason(first) is not None:
+    first = _legal_move(config, i, x, ox)
+    if first is None:
         return None
     ok, det = check(config, first, base)
     if not ok:
         return None
     mid_config = config.apply(first)
     for o in orients:
-        second = move_to(mid_config, i, cell, o)
-        if mid_config.illegal_reason(second) is not None:
+        second = _legal_move(mid_config, i, cell, o)
+        if second is None:
             return None
         ok2, det2 = check(mid_config, second, det["base_node"])
         if ok2:

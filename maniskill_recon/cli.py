@@ -90,8 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument(
         "--walking",
         choices=["physical", "kinematic"],
-        default="kinematic",
-        help="only plan the walks (default) or simulate them too; the carries are always simulated",
+        default="physical",
+        help="simulate the walks too (default) or only plan them; the carries are always simulated",
     )
     return p
 

@@ -82,8 +82,13 @@ def test_relay_repair_keeps_every_carry_executable() -> None:
 
 def test_docking_onto_a_misplaced_module_locks_it_in() -> None:
     config = Configuration((0, 1, 2), ("core", "a", "b"), ((0, 0, 0), (1, 0, 0), (0, 0, 1)), (0, 0, 0))
-    target = Target((TargetEntry("core", (0, 0, 0), 0), TargetEntry("a", (-1, 0, 0), None),
-                     TargetEntry("b", (0, 1, 0), None)))
+    target = Target(
+        (
+            TargetEntry("core", (0, 0, 0), 0),
+            TargetEntry("a", (-1, 0, 0), None),
+            TargetEntry("b", (0, 1, 0), None),
+        )
+    )
     problem = SearchProblem(Task("lock", config, target))
     s = problem.initial
     assert _locks_in(problem, s, (2, (2, 0, 0), 0, 0))  # b onto a: a could no longer leave

@@ -36,8 +36,21 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 def il_run(tmp_path_factory) -> dict:
     """The IL stage: BC on 300 reversed walks (depth 1-2), then 2 GAIL discriminator rounds."""
     run_dir = tmp_path_factory.mktemp("il")
-    return il.main(il.Args(run_dir=str(run_dir), num_walks=300, walk_max=2, bc_steps=40, gail_rounds=2,
-                           gail_envs=8, disc_steps=20, eval_episodes=50, track=False, seed=0, **L4))
+    return il.main(
+        il.Args(
+            run_dir=str(run_dir),
+            num_walks=300,
+            walk_max=2,
+            bc_steps=40,
+            gail_rounds=2,
+            gail_envs=8,
+            disc_steps=20,
+            eval_episodes=50,
+            track=False,
+            seed=0,
+            **L4,
+        )
+    )
 
 
 def init_path(il_run: dict) -> str:
@@ -45,15 +58,24 @@ def init_path(il_run: dict) -> str:
 
 
 def a3c_args(tmp: Path, **kw) -> a3c.Args:
-    base = dict(run_dir=str(tmp), envs_per_worker=8, actor_lr=1e-4, critic_lr=2e-4, eval_episodes=50,
-                progress=False, track=False, **L4)
+    base = dict(
+        run_dir=str(tmp),
+        envs_per_worker=8,
+        actor_lr=1e-4,
+        critic_lr=2e-4,
+        eval_episodes=50,
+        progress=False,
+        track=False,
+        **L4,
+    )
     base.update(kw)
     return a3c.Args(**base)
 
 
 def ppo_args(tmp: Path, **kw) -> ppo.Args:
-    base = dict(run_dir=str(tmp), num_envs=16, num_steps=24, eval_episodes=50, progress=False, track=False,
-                **L4)
+    base = dict(
+        run_dir=str(tmp), num_envs=16, num_steps=24, eval_episodes=50, progress=False, track=False, **L4
+    )
     base.update(kw)
     return ppo.Args(**base)
 
@@ -108,8 +130,17 @@ def test_a3c_workers_update_the_shared_parameters(il_run: dict) -> None:
 def test_il_a3c_two_worker_processes_keep_solving(il_run: dict, tmp_path: Path) -> None:
     """IL + A3C (GAIL reward on), 2 asynchronous worker processes, ~5k env steps: >= 90% greedy success
     on depth 1-2 scrambles; both workers' updates reach the shared parameters."""
-    summary = a3c.main(a3c_args(tmp_path, init=init_path(il_run), gail=True, num_workers=2, total_steps=4800,
-                                eval_interval=2400, target_interval=960))
+    summary = a3c.main(
+        a3c_args(
+            tmp_path,
+            init=init_path(il_run),
+            gail=True,
+            num_workers=2,
+            total_steps=4800,
+            eval_interval=2400,
+            target_interval=960,
+        )
+    )
     assert summary["final"]["success_rate"] >= 0.9, summary["final"]
     assert len(summary["worker_updates"]) == 2 and min(summary["worker_updates"]) >= 1
     assert sum(summary["worker_updates"]) * 24 * 8 == summary["step"] >= 4800
@@ -118,21 +149,30 @@ def test_il_a3c_two_worker_processes_keep_solving(il_run: dict, tmp_path: Path) 
 
 
 def test_a3c_in_process_is_deterministic_and_resumes(il_run: dict, tmp_path: Path) -> None:
-    runs = [a3c.main(a3c_args(tmp_path / f"r{i}", init=init_path(il_run), num_workers=0, total_steps=1920,
-                              eval_interval=960)) for i in range(2)]
+    runs = [
+        a3c.main(
+            a3c_args(
+                tmp_path / f"r{i}", init=init_path(il_run), num_workers=0, total_steps=1920, eval_interval=960
+            )
+        )
+        for i in range(2)
+    ]
     weights = [load_checkpoint(tmp_path / f"r{i}" / "policy.safetensors")[0].state_dict() for i in range(2)]
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
     assert runs[0]["step"] == 1920
-    resumed = a3c.main(a3c_args(tmp_path / "r0", num_workers=0, total_steps=2880, eval_interval=960,
-                                resume=True))
+    resumed = a3c.main(
+        a3c_args(tmp_path / "r0", num_workers=0, total_steps=2880, eval_interval=960, resume=True)
+    )
     assert resumed["start_step"] == 1920 and resumed["step"] == 2880
     assert resumed["final"]["success_rate"] >= 0.9
 
 
 def test_ppo_from_il_keeps_success_and_is_deterministic(il_run: dict, tmp_path: Path) -> None:
     """PPO from the IL init, 3k env steps: the >= 90% greedy success is kept; same seed, same weights."""
-    runs = [ppo.main(ppo_args(tmp_path / f"r{i}", init=init_path(il_run), total_steps=3072,
-                              eval_interval=1536)) for i in range(2)]
+    runs = [
+        ppo.main(ppo_args(tmp_path / f"r{i}", init=init_path(il_run), total_steps=3072, eval_interval=1536))
+        for i in range(2)
+    ]
     assert runs[0]["final"]["success_rate"] >= 0.9, runs[0]["final"]
     weights = [load_checkpoint(tmp_path / f"r{i}" / "policy.safetensors")[0].state_dict() for i in range(2)]
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
@@ -143,12 +183,30 @@ def test_ppo_from_il_keeps_success_and_is_deterministic(il_run: dict, tmp_path: 
 def test_ppo_improves_a_weak_il_init(tmp_path: Path) -> None:
     """From a barely trained BC policy (2 Adam steps, ~46% greedy success), 6k env steps of PPO reach
     >= 75% (seeded and deterministic on CPU: 0.84 when written)."""
-    weak = il.main(il.Args(run_dir=str(tmp_path / "il"), num_walks=300, walk_max=2, bc_steps=2, gail_rounds=0,
-                           eval_episodes=50, track=False, seed=0, **L4))
+    weak = il.main(
+        il.Args(
+            run_dir=str(tmp_path / "il"),
+            num_walks=300,
+            walk_max=2,
+            bc_steps=2,
+            gail_rounds=0,
+            eval_episodes=50,
+            track=False,
+            seed=0,
+            **L4,
+        )
+    )
     start = weak["bc_eval"]["success_rate"]
     assert start < 0.6
-    summary = ppo.main(ppo_args(tmp_path / "ppo", init=str(tmp_path / "il" / "policy.safetensors"),
-                                total_steps=6144, eval_interval=6144, learning_rate=1e-3))
+    summary = ppo.main(
+        ppo_args(
+            tmp_path / "ppo",
+            init=str(tmp_path / "il" / "policy.safetensors"),
+            total_steps=6144,
+            eval_interval=6144,
+            learning_rate=1e-3,
+        )
+    )
     assert summary["final"]["success_rate"] >= max(0.75, start + 0.2), (start, summary["final"])
 
 

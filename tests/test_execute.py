@@ -17,6 +17,7 @@ import pytest
 
 from maniskill_recon.assets import bundled_task, default_task
 from maniskill_recon.cli import main
+from maniskill_recon.kinematics import MODULE_EDGE_M, ik
 from maniskill_recon.model import Move, Plan, Task
 from maniskill_recon.model.files import plan_to_dict, task_to_dict, write_json_atomic
 from maniskill_recon.motion.feasibility import count_executable, executable, node_of
@@ -117,7 +118,8 @@ def test_cli_executes_a_plan_and_docks_every_module(tmp_path: Path) -> None:
     task_file, plan_file, report = tmp_path / "t.json", tmp_path / "p.json", tmp_path / "r.json"
     write_json_atomic(task_file, task_to_dict(task))
     write_json_atomic(plan_file, plan_to_dict(best_plan(task)))
-    assert main(["execute", str(task_file), str(plan_file), "--report", str(report)]) == 0
+    args = ["execute", str(task_file), str(plan_file), "--report", str(report), "--walking", "kinematic"]
+    assert main(args) == 0
     out = json.loads(report.read_text())
     assert out["success"] and out["walking"] == "kinematic" and out["moves_done"] == 3
     assert out["failed_move"] is None and out["totals"]["walking_steps"] >= 1
@@ -140,22 +142,39 @@ def test_contacts_are_counted_for_prefixed_sub_scene_actors() -> None:
     assert not _is_module("link4") and not _is_module("scene-0_goal_marker")
 
 
-def test_physical_walking_simulates_every_swing_and_stops_on_a_missed_foothold() -> None:
-    """On example-L4 the simulated walk before move 1 jams: the arm folds onto itself in a posture
-    the link-axis model passes (known limitation, see the README). The run must say so and leave
-    move 0's result in place."""
+def test_physical_walking_simulates_every_swing_without_contacts() -> None:
     from maniskill_recon.sim.execute import execute_plan
 
     task = bundled_task("example-L4")
     p = best_plan(task)
-    out = execute_plan(task, p, walking="physical")
-    assert out["walking"] == "physical" and not out["success"]
-    assert out["failed_move"] == 1 and out["reason"].startswith("walking: foot_b ended")
-    after = task.initial.apply(p.moves[0])
-    assert [r["cell"] for r in out["final"]["structure"]] == [list(c) for c in after.cells]
-    assert max(r["pos_error_m"] for r in out["final"]["structure"]) < 1e-6
+    out = execute_plan(task, p)  # physical walking is the default
+    assert out["walking"] == "physical" and out["success"], out["reason"]
+    walks = [m["walk"] for m in out["moves"][1:]]
+    assert sum(w["steps"] for w in walks) >= 1
+    # every step and the swing to each carry's start ran in physics, none touched the structure
+    assert all(len(w["physics"]) == w["steps"] + 1 for w in walks)
+    assert out["totals"]["walking_contact_steps"] == 0 and out["totals"]["walking_collision_samples"] == 0
+    assert out["totals"]["walking_max_foot_error_mm"] < 2.0
+    assert out["totals"]["walking_time_s"] > 0.0
     with pytest.raises(ValueError, match="walking must be 'physical' or 'kinematic'"):
         execute_plan(task, p, walking="teleport")
+
+
+def test_a_missed_foothold_stops_the_walk() -> None:
+    from maniskill_recon.sim.execute import _swing_runner
+    from maniskill_recon.sim.walk_env import default_step
+    from maniskill_recon.sim.walking import WalkError, plan_swing
+
+    task = default_task()
+    base, q0, foothold = default_step(task)
+    cubes = np.asarray(task.initial.cells, dtype=float) * MODULE_EDGE_M
+    _, _, swing = plan_swing(base, q0, [(0, q) for q in ik(np.linalg.inv(base) @ foothold)], cubes, land=True)
+    elsewhere = foothold.copy()
+    elsewhere[:3, 3] += 0.05 * foothold[:3, 0]  # the swing ends 5 cm from where the foothold is said to be
+    run = _swing_runner(task, task.initial, None)
+    assert run(base, q0, swing, foothold, True)["foot_pos_error_m"] < 2e-3
+    with pytest.raises(WalkError, match=r"foot_b ended 50\.\d\d mm"):
+        run(base, q0, swing, elsewhere, True)
 
 
 def test_a_non_executable_move_stops_and_leaves_the_structure(

@@ -73,8 +73,11 @@ def test_masked_logits_put_zero_probability_on_illegal_actions(l4: Task) -> None
         assert torch.equal(SequencePolicy.select(out, True), logits.argmax(-1))
     # the losses an RL learner uses have finite gradients despite the -inf of illegal moves
     out = net(obs)
-    (SequencePolicy.entropy(out).sum() + SequencePolicy.log_prob(out, SequencePolicy.select(out, False)).sum()
-     + out.value.sum()).backward()
+    (
+        SequencePolicy.entropy(out).sum()
+        + SequencePolicy.log_prob(out, SequencePolicy.select(out, False)).sum()
+        + out.value.sum()
+    ).backward()
     assert all(torch.isfinite(p.grad).all() for p in net.parameters() if p.grad is not None)
 
 
@@ -120,8 +123,9 @@ def test_renaming_every_type_gives_identical_outputs(l4: Task) -> None:
     rng = np.random.default_rng(0)
     configs = [scramble(l4, l4.initial.types, 3, rng).initial for _ in range(6)]
     obs = as_batch([encode_observation(l4, c) for c in configs])
-    obs2 = as_batch([encode_observation(renamed, dataclasses.replace(c, types=renamed.initial.types))
-                     for c in configs])
+    obs2 = as_batch(
+        [encode_observation(renamed, dataclasses.replace(c, types=renamed.initial.types)) for c in configs]
+    )
     assert not torch.equal(obs["types"], obs2["types"])
     net = policy()
     torch.manual_seed(1)
@@ -186,8 +190,10 @@ def test_discriminator_separates_expert_from_random_legal_pairs(l4: Task) -> Non
     acc = discriminator_accuracy(disc, held_out.obs, held_out.actions, held_out.obs, random_actions)
     assert acc > 0.8, acc
     # r = -log(1 - D): larger on expert pairs, never negative
-    r_expert, r_random = gail_reward(disc, held_out.obs, held_out.actions), gail_reward(disc, held_out.obs,
-                                                                                        random_actions)
+    r_expert, r_random = (
+        gail_reward(disc, held_out.obs, held_out.actions),
+        gail_reward(disc, held_out.obs, random_actions),
+    )
     assert (r_expert >= 0).all() and r_expert.mean() > r_random.mean()
 
 
@@ -222,8 +228,12 @@ def test_checkpoint_round_trip(tmp_path, l4: Task) -> None:
         assert torch.equal(loaded.policy_logits(obs), net.policy_logits(obs))
         assert torch.equal(loaded.value(obs), net.value(obs))
         assert torch.equal(loaded_disc(obs, actions), disc(obs, actions))
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["disc.json", "disc.safetensors", "policy.json",
-                                                           "policy.safetensors"]  # no temp files left
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "disc.json",
+        "disc.safetensors",
+        "policy.json",
+        "policy.safetensors",
+    ]  # no temp files left
     path.write_bytes(path.read_bytes()[:-1] + b" ")
     with pytest.raises(ValueError, match="hash"):
         load_checkpoint(path)

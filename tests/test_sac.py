@@ -24,14 +24,34 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 def il_init(tmp_path_factory) -> str:
     """BC on 300 reversed walks (depth 1-2): 100% greedy success on depth 1-2 scrambles."""
     run_dir = tmp_path_factory.mktemp("il")
-    il.main(il.Args(run_dir=str(run_dir), num_walks=300, walk_max=2, bc_steps=40, gail_rounds=0,
-                    eval_episodes=50, track=False, seed=0, **L4))
+    il.main(
+        il.Args(
+            run_dir=str(run_dir),
+            num_walks=300,
+            walk_max=2,
+            bc_steps=40,
+            gail_rounds=0,
+            eval_episodes=50,
+            track=False,
+            seed=0,
+            **L4,
+        )
+    )
     return str(run_dir / "policy.safetensors")
 
 
 def sac_args(tmp: Path, **kw) -> sac.Args:
-    base = dict(run_dir=str(tmp), num_envs=4, buffer_size=4096, learning_starts=128, critic_lr=1e-3,
-                eval_episodes=50, progress=False, track=False, **L4)
+    base = dict(
+        run_dir=str(tmp),
+        num_envs=4,
+        buffer_size=4096,
+        learning_starts=128,
+        critic_lr=1e-3,
+        eval_episodes=50,
+        progress=False,
+        track=False,
+        **L4,
+    )
     base.update(kw)
     return sac.Args(**base)
 
@@ -134,8 +154,17 @@ def test_sac_from_scratch_learns_depth_1_2(tmp_path: Path) -> None:
     """From random weights (10% greedy success), 1.5k env steps / 161 updates with actor lr 3e-4 and
     critic lr 1e-3 (tuned up from Table I's 1e-5 / 2e-5 for the budget): >= 80% (0.98 when written;
     seeded and deterministic on CPU)."""
-    summary = sac.main(sac_args(tmp_path, num_envs=8, total_steps=1536, learning_starts=256,
-                                eval_interval=1536, actor_lr=3e-4, seed=1))
+    summary = sac.main(
+        sac_args(
+            tmp_path,
+            num_envs=8,
+            total_steps=1536,
+            learning_starts=256,
+            eval_interval=1536,
+            actor_lr=3e-4,
+            seed=1,
+        )
+    )
     assert summary["updates"] == 161
     assert summary["final"]["success_rate"] >= 0.8, summary["final"]
 

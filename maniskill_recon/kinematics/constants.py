@@ -57,6 +57,10 @@ JOINT_VELOCITY_RAD_S: Final[tuple[float, ...]] = (0.5, 0.5, 0.5, 0.5, 0.5)
 LINK_RADIUS_M: Final[float] = 0.08
 #: Docking plates must fit inside a 0.5 m face with margin for the latches.
 FOOT_PLATE_SIZE_M: Final[tuple[float, float, float]] = (0.3, 0.3, 0.03)
+#: The pitch joints' hubs: cylinders of the link radius along the pitch axis, this long.
+HUB_LENGTH_M: Final[float] = 2.2 * LINK_RADIUS_M
+#: Axial gap between a foot plate and the end of the link tube next to it.
+PLATE_GAP_M: Final[float] = 0.01
 
 #: Masses: thin-walled CFRP tubes (~4 kg/m incl. harness) and aluminium docking feet.
 LINK_LINEAR_DENSITY_KG_M: Final[float] = 4.0

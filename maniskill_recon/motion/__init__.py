@@ -1,7 +1,15 @@
 """Motion planning of the walking arm: the surface map with A* (where to step) and trajectories
 (how to move the joints), after section IV.B of the paper."""
 
-from .surface_map import SurfaceMap, chain_collides, face_frame, joint_positions, max_step_manhattan
+from .self_collision import self_clearance, self_collides
+from .surface_map import (
+    SurfaceMap,
+    chain_clearance,
+    chain_collides,
+    face_frame,
+    joint_positions,
+    max_step_manhattan,
+)
 from .trajectory import (
     HandlingPath,
     JointTrajectory,
@@ -17,6 +25,7 @@ __all__ = [
     "JointTrajectory",
     "SurfaceMap",
     "cartesian_line",
+    "chain_clearance",
     "chain_collides",
     "face_frame",
     "handling_path",
@@ -25,4 +34,6 @@ __all__ = [
     "max_step_manhattan",
     "quintic",
     "quintic_eval",
+    "self_clearance",
+    "self_collides",
 ]

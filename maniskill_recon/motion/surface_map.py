@@ -34,8 +34,14 @@ from typing import Literal
 import networkx as nx
 import numpy as np
 
-from maniskill_recon.kinematics import LINK_LENGTHS_M, MODULE_EDGE_M, ik_batch
-from maniskill_recon.kinematics.constants import ARM_LENGTH_M, LINK_RADIUS_M
+from maniskill_recon.kinematics import LINK_LENGTHS_M, MODULE_EDGE_M, fk_batch, ik_batch
+from maniskill_recon.kinematics.constants import (
+    ARM_LENGTH_M,
+    FOOT_PLATE_SIZE_M,
+    HUB_LENGTH_M,
+    LINK_RADIUS_M,
+    PLATE_GAP_M,
+)
 from maniskill_recon.model.lattice import Cell
 from maniskill_recon.model.orientation import DIRECTION_TUPLES, DIRECTION_VECTORS, ROTATION_FACES
 from maniskill_recon.model.spacecraft import Configuration
@@ -130,11 +136,39 @@ def _sample_params() -> tuple[np.ndarray, np.ndarray]:
 _SAMPLE_LINK, _SAMPLE_FRAC = _sample_params()
 
 
+#: Offsets of the hub samples along the pitch axis (the hubs' length, at most a sample spacing apart).
+_HUB_OFFSETS = np.linspace(
+    -HUB_LENGTH_M / 2, HUB_LENGTH_M / 2, math.ceil(HUB_LENGTH_M / SAMPLE_SPACING_M) + 1
+)
+
+
+def pitch_axis(q: np.ndarray) -> np.ndarray:
+    """Unit direction ``(..., 3)`` (foot_a frame) of the parallel pitch axes j2..j4: normal to the
+    plane the links lie in, ``z x u`` with ``u = (cos q1, sin q1, 0)``."""
+    q = np.asarray(q, dtype=float)
+    return np.stack([-np.sin(q[..., 0]), np.cos(q[..., 0]), np.zeros_like(q[..., 0])], axis=-1)
+
+
 def chain_samples(q: np.ndarray) -> np.ndarray:
-    """Collision sample points ``(..., S, 3)`` along the arm's axis, in foot_a's frame."""
+    """Collision sample points ``(..., S, 3)`` in foot_a's frame: along the arm's axis, then
+    across the hubs of j2..j4 (along the pitch axis, out of the links' plane)."""
     J = joint_positions(q)
     start, end = J[..., _SAMPLE_LINK, :], J[..., _SAMPLE_LINK + 1, :]
-    return start + _SAMPLE_FRAC[:, None] * (end - start)
+    axis = start + _SAMPLE_FRAC[:, None] * (end - start)
+    hubs = J[..., 1:4, None, :] + _HUB_OFFSETS[:, None] * pitch_axis(q)[..., None, None, :]
+    return np.concatenate([axis, hubs.reshape(*hubs.shape[:-3], -1, 3)], axis=-2)
+
+
+def chain_clearance(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) -> np.ndarray:
+    """``(...)`` smallest distance from the arm's checked axis samples (see :func:`chain_collides`)
+    to a module cube (exact point-box distance; 0 inside a cube, ``inf`` without cubes)."""
+    P_a = np.asarray(P_a, dtype=float)
+    pts = chain_samples(q) @ np.swapaxes(P_a[..., :3, :3], -1, -2) + P_a[..., None, :3, 3]
+    best = np.full(pts.shape[:-2], np.inf)
+    for c in np.asarray(cube_centres, dtype=float).reshape(-1, 3):
+        gap = np.maximum(np.abs(pts - c) - L / 2, 0.0)
+        best = np.minimum(best, np.einsum("...i,...i->...", gap, gap).min(axis=-1))
+    return np.sqrt(best)
 
 
 def chain_collides(
@@ -142,11 +176,12 @@ def chain_collides(
 ) -> np.ndarray:
     """Collision test of arm configurations against the module cubes.
 
-    The arm is modelled as its axis (a polyline through j1..j5) swept by a sphere of radius
-    ``LINK_RADIUS_M``; it collides when a sample of the axis comes closer than
-    ``COLLISION_MARGIN_M`` to a cube (exact point-box distance), ignoring the first and last
-    ``FOOT_CLEARANCE_M`` of the chain, where it leaves the foot plates. Foot plates, the carried
-    module and self-collision are not modelled.
+    The arm is modelled as its axis (a polyline through j1..j5) and its pitch hubs (segments
+    across j2..j4) swept by a sphere of radius ``LINK_RADIUS_M``; it collides when a sample comes
+    closer than ``COLLISION_MARGIN_M`` to a cube (exact point-box distance), ignoring the first
+    and last ``FOOT_CLEARANCE_M`` of the axis, where it leaves the foot plates. Foot plates, the carried
+    module and self-collision are not modelled here (see :mod:`~maniskill_recon.motion
+    .self_collision` for the latter).
 
     Args:
         P_a: ``(4, 4)`` or ``(..., 4, 4)`` world pose of foot_a.
@@ -158,14 +193,44 @@ def chain_collides(
     Returns:
         ``(...)`` bool, True where the configuration collides.
     """
-    P_a = np.asarray(P_a, dtype=float)
-    pts = chain_samples(q) @ np.swapaxes(P_a[..., :3, :3], -1, -2) + P_a[..., None, :3, 3]
-    hit = np.zeros(pts.shape[:-2], dtype=bool)
-    margin2 = margin**2
-    for c in np.asarray(cube_centres, dtype=float).reshape(-1, 3):
-        gap = np.maximum(np.abs(pts - c) - L / 2, 0.0)
-        hit |= np.any(np.einsum("...i,...i->...", gap, gap) < margin2, axis=-1)
-    return hit
+    return chain_clearance(P_a, q, cube_centres) < margin
+
+
+_TILE = np.array(FOOT_PLATE_SIZE_M) / [3.0, 3.0, 1.0]
+#: A foot plate as 3 x 3 spheres, one around each tile of the square plate (its half-diagonal).
+FOOT_TILE_RADIUS_M = float(np.linalg.norm(_TILE / 2))
+#: Tile centres, homogeneous, in the foot's frame (the plate spans z in [0, thickness]: face to arm).
+FOOT_TILES = np.array(
+    [[x * _TILE[0], y * _TILE[1], FOOT_PLATE_SIZE_M[2] / 2, 1.0] for x in (-1, 0, 1) for y in (-1, 0, 1)]
+)
+
+
+def _foot_b_parts() -> tuple[np.ndarray, np.ndarray]:
+    """foot_b's end of the arm in foot_b's frame, which :func:`chain_samples` leaves out: points
+    of link4's axis from its tube's end to ``FOOT_CLEARANCE_M`` (spheres of the link radius) and
+    the plate's tiles: ``(points (P, 4), radii (P,))``."""
+    tube_end = FOOT_PLATE_SIZE_M[2] + PLATE_GAP_M
+    n = math.ceil((FOOT_CLEARANCE_M - tube_end) / SAMPLE_SPACING_M) + 1
+    axis = np.array([[0.0, 0.0, d, 1.0] for d in np.linspace(tube_end, FOOT_CLEARANCE_M, n)])
+    radii = [LINK_RADIUS_M] * len(axis) + [FOOT_TILE_RADIUS_M] * len(FOOT_TILES)
+    return np.vstack([axis, FOOT_TILES]), np.array(radii)
+
+
+_FOOT_B_POINTS, _FOOT_B_RADII = _foot_b_parts()
+
+
+def foot_b_clearance(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) -> np.ndarray:
+    """``(N,)`` smallest surface distance from foot_b's end (its plate and the end of link4, which
+    :func:`chain_collides` leaves out because a docked plate touches its module) to a cube, for
+    postures ``q`` (``(N, 5)``) of the arm rooted at ``P_a``: negative inside. The caller leaves
+    out the cubes foot_b stands on at the swing's ends."""
+    cubes = np.asarray(cube_centres, dtype=float).reshape(-1, 3)
+    q = np.atleast_2d(q)
+    if len(cubes) == 0:
+        return np.full(len(q), np.inf)
+    pts = (np.asarray(P_a, dtype=float) @ fk_batch(q) @ _FOOT_B_POINTS.T)[:, :3].swapaxes(1, 2)  # (N, P, 3)
+    gap = np.maximum(np.abs(pts[:, :, None] - cubes) - L / 2, 0.0)  # (N, P, M, 3)
+    return (np.linalg.norm(gap, axis=-1).min(axis=-1) - _FOOT_B_RADII).min(axis=-1)
 
 
 @cache

@@ -54,16 +54,24 @@ def _move(config: Configuration, action: int) -> Move:
     return Move.make(config.ids[i], config.ids[j], k, o)
 
 
-def policy_greedy(task: Task, model: torch.nn.Module, name: str, time_limit: float | None = None
-                  ) -> PlanResult:
+def policy_greedy(
+    task: Task, model: torch.nn.Module, name: str, time_limit: float | None = None
+) -> PlanResult:
     """``model``'s greedy roll-out; on failure ``info["partial_plan"]`` holds the moves it made."""
     deadline = Deadline(time_limit)
     config, moves, seen = task.initial, [], {task.initial}
     lb = task.lower_bound()
 
     def stopped(why: str) -> PlanResult:
-        return PlanResult(name, None, lb, False, deadline.elapsed(), len(moves),
-                          {"stopped": why, "partial_plan": Plan(task.name, moves)})
+        return PlanResult(
+            name,
+            None,
+            lb,
+            False,
+            deadline.elapsed(),
+            len(moves),
+            {"stopped": why, "partial_plan": Plan(task.name, moves)},
+        )
 
     with torch.no_grad():
         while not task.target.is_reached(config):
@@ -78,8 +86,14 @@ def policy_greedy(task: Task, model: torch.nn.Module, name: str, time_limit: flo
     return PlanResult(name, Plan(task.name, moves), lb, len(moves) == lb, deadline.elapsed(), len(moves))
 
 
-def policy_beam(task: Task, model: torch.nn.Module, name: str, time_limit: float | None = None,
-                width: int = 16, top_k: int = 8) -> PlanResult:
+def policy_beam(
+    task: Task,
+    model: torch.nn.Module,
+    name: str,
+    time_limit: float | None = None,
+    width: int = 16,
+    top_k: int = 8,
+) -> PlanResult:
     """Beam search over ``model``'s ``top_k`` moves of each of ``width`` states (see the module doc)."""
     deadline = Deadline(10.0 if time_limit is None else time_limit)
     lb = task.lower_bound()
@@ -132,11 +146,15 @@ def _greedy_planner(name: str, doc: str) -> None:
     register(name)(planner)
 
 
-for _name, _doc in [("il", "the behaviour-cloned (IL) policy"),
-                    ("il_a3c", "the IL + A3C policy (the paper's method)"),
-                    ("a3c", "A3C from scratch"), ("ppo", "PPO from scratch"),
-                    ("sac", "discrete SAC from scratch"),
-                    ("il_ppo", "PPO from the IL policy"), ("il_sac", "discrete SAC from the IL policy")]:
+for _name, _doc in [
+    ("il", "the behaviour-cloned (IL) policy"),
+    ("il_a3c", "the IL + A3C policy (the paper's method)"),
+    ("a3c", "A3C from scratch"),
+    ("ppo", "PPO from scratch"),
+    ("sac", "discrete SAC from scratch"),
+    ("il_ppo", "PPO from the IL policy"),
+    ("il_sac", "discrete SAC from the IL policy"),
+]:
     _greedy_planner(_name, _doc)
 
 
@@ -151,5 +169,11 @@ def il_a3c_beam_planner(task: Task, time_limit: float | None = None, seed: int =
     if not found:
         return PlanResult("il_a3c_beam", None, task.lower_bound(), False, deadline.elapsed(), beam.expanded)
     pick = min(found, key=lambda r: len(r.plan.moves))
-    return PlanResult("il_a3c_beam", pick.plan, pick.lower_bound, pick.optimal, deadline.elapsed(),
-                      beam.expanded + greedy.expanded)
+    return PlanResult(
+        "il_a3c_beam",
+        pick.plan,
+        pick.lower_bound,
+        pick.optimal,
+        deadline.elapsed(),
+        beam.expanded + greedy.expanded,
+    )

@@ -37,8 +37,9 @@ def sidecar_path(path: str | os.PathLike[str]) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def save_checkpoint(model: nn.Module, path: str | os.PathLike[str], extra: dict[str, Any] | None = None
-                    ) -> Path:
+def save_checkpoint(
+    model: nn.Module, path: str | os.PathLike[str], extra: dict[str, Any] | None = None
+) -> Path:
     """Write ``model``'s weights to ``path`` (safetensors) and its sidecar; returns the weights path.
 
     ``model`` must be one of :data:`MODEL_CLASSES` (it needs a ``config`` to be rebuilt); ``extra`` is
@@ -51,8 +52,14 @@ def save_checkpoint(model: nn.Module, path: str | os.PathLike[str], extra: dict[
     tensors = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
     data = save(tensors, metadata={"format": FORMAT, "class": name})
     write_bytes_atomic(path, data)
-    meta = {"format": FORMAT, "class": name, "config": asdict(model.config),  # type: ignore[arg-type]
-            "sha256": hashlib.sha256(data).hexdigest(), "torch": torch.__version__, "extra": extra or {}}
+    meta = {
+        "format": FORMAT,
+        "class": name,
+        "config": asdict(model.config),  # type: ignore[arg-type]
+        "sha256": hashlib.sha256(data).hexdigest(),
+        "torch": torch.__version__,
+        "extra": extra or {},
+    }
     write_bytes_atomic(sidecar_path(path), (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode())
     return path
 
@@ -69,8 +76,9 @@ def load_state(path: str | os.PathLike[str]) -> tuple[dict[str, torch.Tensor], d
     return load(data), meta
 
 
-def load_checkpoint(path: str | os.PathLike[str], device: str | torch.device = "cpu"
-                    ) -> tuple[nn.Module, dict[str, Any]]:
+def load_checkpoint(
+    path: str | os.PathLike[str], device: str | torch.device = "cpu"
+) -> tuple[nn.Module, dict[str, Any]]:
     """Rebuild the saved model (class and config from the sidecar), load its weights strictly.
 
     Returns (model in eval mode on ``device``, sidecar metadata).

@@ -29,8 +29,9 @@ from maniskill_recon.model.task import Task
 ObsBatch = dict[str, torch.Tensor]
 
 
-def encode_observation(task: Task, config: Configuration,
-                       target_obs: Mapping[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+def encode_observation(
+    task: Task, config: Configuration, target_obs: Mapping[str, np.ndarray] | None = None
+) -> dict[str, np.ndarray]:
     """The env observation of ``config`` under ``task`` (as ``SpacecraftReconfigEnv._obs``), with
     ``move_mask`` (N*N*6 bool) in place of the flat ``action_mask``."""
     obs = encode_configuration(task, config)
@@ -47,8 +48,9 @@ def action_index(config: Configuration, move: Move) -> int:
     return encode(len(config), i, j, move.face, orientation_from_faces(move.faces))
 
 
-def trajectory_pairs(traj: ExpertTrajectory, keep_solved: bool = False
-                     ) -> list[tuple[dict[str, np.ndarray], int]]:
+def trajectory_pairs(
+    traj: ExpertTrajectory, keep_solved: bool = False
+) -> list[tuple[dict[str, np.ndarray], int]]:
     """(observation, action) pairs of one trajectory, in order.
 
     The trajectory is cut at its first state that already satisfies the target (unless
@@ -87,8 +89,9 @@ class ExpertDataset:
         self.obs, self.actions, self.steps_to_go = obs, actions, steps_to_go
 
     @classmethod
-    def from_trajectories(cls, trajectories: Sequence[ExpertTrajectory], keep_solved: bool = False
-                          ) -> ExpertDataset:
+    def from_trajectories(
+        cls, trajectories: Sequence[ExpertTrajectory], keep_solved: bool = False
+    ) -> ExpertDataset:
         obs_rows: list[dict[str, np.ndarray]] = []
         actions: list[int] = []
         to_go: list[int] = []
@@ -104,14 +107,23 @@ class ExpertDataset:
         return cls(obs, torch.as_tensor(actions, dtype=torch.long), torch.as_tensor(to_go, dtype=torch.long))
 
     @classmethod
-    def reversed_walks(cls, task: Task, num_walks: int, min_length: int = 1, max_length: int = 8,
-                       seed: int = 0) -> ExpertDataset:
+    def reversed_walks(
+        cls, task: Task, num_walks: int, min_length: int = 1, max_length: int = 8, seed: int = 0
+    ) -> ExpertDataset:
         """The paper's expert data for ``task``'s target: ``num_walks`` reversed random walks whose
         lengths ("step size f") are uniform in ``[min_length, max_length]``; deterministic for ``seed``."""
         rng = np.random.default_rng(seed)
         types = task.initial.types
-        walks = [reversed_random_walk(task.target, types, int(rng.integers(min_length, max_length + 1)), rng,
-                                      name=f"{task.name}-expert") for _ in range(num_walks)]
+        walks = [
+            reversed_random_walk(
+                task.target,
+                types,
+                int(rng.integers(min_length, max_length + 1)),
+                rng,
+                name=f"{task.name}-expert",
+            )
+            for _ in range(num_walks)
+        ]
         return cls.from_trajectories(walks)
 
     def __len__(self) -> int:
@@ -125,14 +137,16 @@ class ExpertDataset:
         """(observations, actions) at ``index``."""
         return take_obs(self.obs, index), self.actions[index]
 
-    def sample(self, batch_size: int, generator: torch.Generator | None = None
-               ) -> tuple[ObsBatch, torch.Tensor]:
+    def sample(
+        self, batch_size: int, generator: torch.Generator | None = None
+    ) -> tuple[ObsBatch, torch.Tensor]:
         """A uniform minibatch (with replacement)."""
         return self.batch(torch.randint(len(self), (batch_size,), generator=generator))
 
-    def batches(self, batch_size: int, generator: torch.Generator | None = None
-                ) -> Iterator[tuple[ObsBatch, torch.Tensor]]:
+    def batches(
+        self, batch_size: int, generator: torch.Generator | None = None
+    ) -> Iterator[tuple[ObsBatch, torch.Tensor]]:
         """One shuffled epoch of minibatches (the last one may be smaller)."""
         order = torch.randperm(len(self), generator=generator)
         for start in range(0, len(self), batch_size):
-            yield self.batch(order[start:start + batch_size])
+            yield self.batch(order[start : start + batch_size])

@@ -67,8 +67,9 @@ def effect_log_prob(out: PolicyOutput, actions: torch.Tensor) -> torch.Tensor:
     return lm.masked_fill(~alias, float("-inf")).flatten(1).logsumexp(-1) + lo
 
 
-def bc_loss(policy: SequencePolicy, obs: Obs, actions: torch.Tensor, merge_aliases: bool = True
-            ) -> tuple[torch.Tensor, dict[str, float]]:
+def bc_loss(
+    policy: SequencePolicy, obs: Obs, actions: torch.Tensor, merge_aliases: bool = True
+) -> tuple[torch.Tensor, dict[str, float]]:
     """Masked cross-entropy of the expert actions; stats: loss and greedy agreement (same effect)."""
     out = policy(obs)
     logp = effect_log_prob(out, actions) if merge_aliases else SequencePolicy.log_prob(out, actions)
@@ -78,8 +79,15 @@ def bc_loss(policy: SequencePolicy, obs: Obs, actions: torch.Tensor, merge_alias
     return loss, {"loss": loss.item(), "agreement": float(agree)}
 
 
-def train_bc(policy: SequencePolicy, data: ExpertDataset, steps: int, batch_size: int = 128, lr: float = 3e-3,
-             seed: int = 0, merge_aliases: bool = True) -> list[dict[str, float]]:
+def train_bc(
+    policy: SequencePolicy,
+    data: ExpertDataset,
+    steps: int,
+    batch_size: int = 128,
+    lr: float = 3e-3,
+    seed: int = 0,
+    merge_aliases: bool = True,
+) -> list[dict[str, float]]:
     """Adam on :func:`bc_loss` for ``steps`` minibatches (shuffled epochs); deterministic for ``seed``.
 
     Returns the per-step stats.
@@ -114,20 +122,31 @@ def random_legal_actions(obs: Obs, generator: torch.Generator | None = None) -> 
     return m * NUM_ORIENTATIONS + o
 
 
-def discriminator_loss(disc: Discriminator, expert_obs: Obs, expert_actions: torch.Tensor, policy_obs: Obs,
-                       policy_actions: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+def discriminator_loss(
+    disc: Discriminator,
+    expert_obs: Obs,
+    expert_actions: torch.Tensor,
+    policy_obs: Obs,
+    policy_actions: torch.Tensor,
+) -> tuple[torch.Tensor, dict[str, float]]:
     """The corrected eq. (1): BCE with expert pairs labelled 1 and policy pairs labelled 0."""
     ze = disc.logits(expert_obs, expert_actions)
     zp = disc.logits(policy_obs, policy_actions)
-    loss = F.binary_cross_entropy_with_logits(ze, torch.ones_like(ze)) + \
-        F.binary_cross_entropy_with_logits(zp, torch.zeros_like(zp))
+    loss = F.binary_cross_entropy_with_logits(ze, torch.ones_like(ze)) + F.binary_cross_entropy_with_logits(
+        zp, torch.zeros_like(zp)
+    )
     acc = 0.5 * ((ze > 0).float().mean() + (zp < 0).float().mean())
     return loss, {"loss": loss.item(), "accuracy": acc.item()}
 
 
 @torch.no_grad()
-def discriminator_accuracy(disc: Discriminator, expert_obs: Obs, expert_actions: torch.Tensor,
-                           policy_obs: Obs, policy_actions: torch.Tensor) -> float:
+def discriminator_accuracy(
+    disc: Discriminator,
+    expert_obs: Obs,
+    expert_actions: torch.Tensor,
+    policy_obs: Obs,
+    policy_actions: torch.Tensor,
+) -> float:
     """Balanced accuracy of D > 1/2 on expert pairs and D < 1/2 on policy pairs."""
     return discriminator_loss(disc, expert_obs, expert_actions, policy_obs, policy_actions)[1]["accuracy"]
 
@@ -138,9 +157,16 @@ def gail_reward(disc: Discriminator, obs: Obs, actions: torch.Tensor) -> torch.T
         return F.softplus(disc.logits(obs, actions))
 
 
-def train_discriminator(disc: Discriminator, expert: ExpertDataset, policy_obs: Obs,
-                        policy_actions: torch.Tensor, steps: int, batch_size: int = 128, lr: float = 1e-3,
-                        seed: int = 0) -> list[dict[str, float]]:
+def train_discriminator(
+    disc: Discriminator,
+    expert: ExpertDataset,
+    policy_obs: Obs,
+    policy_actions: torch.Tensor,
+    steps: int,
+    batch_size: int = 128,
+    lr: float = 1e-3,
+    seed: int = 0,
+) -> list[dict[str, float]]:
     """Adam on :func:`discriminator_loss`, minibatches drawn from the expert set and the policy buffer."""
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(disc.parameters(), lr=lr)
@@ -149,8 +175,9 @@ def train_discriminator(disc: Discriminator, expert: ExpertDataset, policy_obs: 
     for _ in range(steps):
         eo, ea = expert.sample(batch_size, gen)
         idx = torch.randint(len(policy_actions), (batch_size,), generator=gen)
-        loss, stats = discriminator_loss(disc, eo, ea, {k: v[idx] for k, v in policy_obs.items()},
-                                         policy_actions[idx])
+        loss, stats = discriminator_loss(
+            disc, eo, ea, {k: v[idx] for k, v in policy_obs.items()}, policy_actions[idx]
+        )
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -161,10 +188,14 @@ def train_discriminator(disc: Discriminator, expert: ExpertDataset, policy_obs: 
 
 # -- rollouts and evaluation ---------------------------------------------------------------------
 @torch.no_grad()
-def collect_pairs(policy: SequencePolicy, env: BatchedSpacecraftReconfigEnv, steps: int,
-                  deterministic: bool = False, generator: torch.Generator | None = None,
-                  obs: Obs | None = None
-                  ) -> tuple[ObsBatch, torch.Tensor, ObsBatch]:
+def collect_pairs(
+    policy: SequencePolicy,
+    env: BatchedSpacecraftReconfigEnv,
+    steps: int,
+    deterministic: bool = False,
+    generator: torch.Generator | None = None,
+    obs: Obs | None = None,
+) -> tuple[ObsBatch, torch.Tensor, ObsBatch]:
     """Policy (s, a) pairs from ``steps`` steps of a batched env (auto-reset), for the discriminator.
 
     Returns (observations, actions, last observation); pass the last back as ``obs`` to continue.
@@ -181,8 +212,13 @@ def collect_pairs(policy: SequencePolicy, env: BatchedSpacecraftReconfigEnv, ste
 
 
 @torch.no_grad()
-def evaluate(policy: SequencePolicy, env: SpacecraftReconfigEnv, episodes: int, seed: int = 0,
-             deterministic: bool = True) -> dict[str, float]:
+def evaluate(
+    policy: SequencePolicy,
+    env: SpacecraftReconfigEnv,
+    episodes: int,
+    seed: int = 0,
+    deterministic: bool = True,
+) -> dict[str, float]:
     """Success rate of ``policy`` over ``episodes`` episodes of the single env (greedy by default).
 
     The env is seeded once, so the task sequence is deterministic. An episode whose initial state
@@ -203,5 +239,8 @@ def evaluate(policy: SequencePolicy, env: SpacecraftReconfigEnv, episodes: int, 
         if info["is_success"]:
             solved += 1
             moves.append(steps)
-    return {"success_rate": solved / episodes, "mean_moves": float(np.mean(moves)) if moves else float("nan"),
-            "already_solved": trivial / episodes}
+    return {
+        "success_rate": solved / episodes,
+        "mean_moves": float(np.mean(moves)) if moves else float("nan"),
+        "already_solved": trivial / episodes,
+    }

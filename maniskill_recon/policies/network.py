@@ -39,8 +39,17 @@ from maniskill_recon.model.orientation import (
     ROTATION_MATRICES,
 )
 
-OBS_KEYS = ("cells", "orientations", "types", "target_cells", "target_types", "target_orientations",
-            "satisfied", "action_mask", "move_mask")
+OBS_KEYS = (
+    "cells",
+    "orientations",
+    "types",
+    "target_cells",
+    "target_types",
+    "target_orientations",
+    "satisfied",
+    "action_mask",
+    "move_mask",
+)
 ANY = NUM_ORIENTATIONS  # target_orientations value meaning "any orientation"; also "slot is no target"
 _PAIR = 3  # pairwise scalars per edge: L1 distance, same type, adjacent (modules) / coincident (entries)
 Obs = Mapping[str, torch.Tensor]
@@ -56,8 +65,9 @@ class NetConfig:
     coord_scale: float = 4.0  # cells are divided by this; a scale, not a size limit
 
 
-def as_batch(obs: Mapping[str, Any] | Sequence[Mapping[str, Any]], device: torch.device | str | None = None
-             ) -> dict[str, torch.Tensor]:
+def as_batch(
+    obs: Mapping[str, Any] | Sequence[Mapping[str, Any]], device: torch.device | str | None = None
+) -> dict[str, torch.Tensor]:
     """Batched tensors from one env observation (numpy, unbatched), a list of them, or a batched dict."""
     if isinstance(obs, Sequence):
         keys = [k for k in OBS_KEYS if k in obs[0]]
@@ -167,8 +177,9 @@ class Block(nn.Module):
         self.ff_m = nn.Sequential(nn.LayerNorm(dim), mlp(dim, 2 * dim, dim))
         self.ff_e = nn.Sequential(nn.LayerNorm(dim), mlp(dim, 2 * dim, dim))
 
-    def forward(self, hm: torch.Tensor, he: torch.Tensor, pairs: tuple[Pairs, Pairs]
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, hm: torch.Tensor, he: torch.Tensor, pairs: tuple[Pairs, Pairs]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         m, e = self.ln_m(hm), self.ln_e(he)
         hm = hm + self.att_m(m, (m, e), pairs[0])
         he = he + self.att_e(e, (m,), pairs[1])
@@ -204,17 +215,37 @@ class RelationalEncoder(nn.Module):
         anchor = torch.zeros(b, n, 1, device=cells.device)
         anchor[:, 0] = 1.0
         f = torch.Tensor.float
-        xm = torch.cat([f(cells) / s, self.rot9[orient], anchor, f((at & sat[:, None]).any(-1, keepdim=True)),
-                        f(at.any(-1, keepdim=True)), f((at & same).any(-1, keepdim=True))], -1)
-        xe = torch.cat([f(t_cells) / s, self.rot9[t_orient], f(t_orient == ANY)[..., None], f(sat)[..., None],
-                        f(at.any(1))[..., None], f((at & same).any(1))[..., None]], -1)
+        xm = torch.cat(
+            [
+                f(cells) / s,
+                self.rot9[orient],
+                anchor,
+                f((at & sat[:, None]).any(-1, keepdim=True)),
+                f(at.any(-1, keepdim=True)),
+                f((at & same).any(-1, keepdim=True)),
+            ],
+            -1,
+        )
+        xe = torch.cat(
+            [
+                f(t_cells) / s,
+                self.rot9[t_orient],
+                f(t_orient == ANY)[..., None],
+                f(sat)[..., None],
+                f(at.any(1))[..., None],
+                f((at & same).any(1))[..., None],
+            ],
+            -1,
+        )
         pm, pe = f(cells) / s, f(t_cells) / s
         d_mm = (cells[:, :, None] - cells[:, None]).abs().sum(-1)
         d_me = (cells[:, :, None] - t_cells[:, None]).abs().sum(-1)
         scal_mm = torch.stack([f(d_mm) / s, f(types[:, :, None] == types[:, None]), f(d_mm == 1)], 1)
         scal_me = torch.stack([f(d_me) / s, f(same), f(at)], 1)  # (B, 3, N, E)
-        pairs = (Pairs(pm, torch.cat([pm, pe], 1), torch.cat([scal_mm, scal_me], 3)),
-                 Pairs(pe, pm, scal_me.transpose(2, 3)))
+        pairs = (
+            Pairs(pm, torch.cat([pm, pe], 1), torch.cat([scal_mm, scal_me], 3)),
+            Pairs(pe, pm, scal_me.transpose(2, 3)),
+        )
         hm, he = self.embed_m(xm), self.embed_e(xe)
         for block in self.blocks:
             hm, he = block(hm, he, pairs)
@@ -272,14 +303,25 @@ class SequencePolicy(nn.Module):
         occ = cell_key(dest)[..., None] == cell_key(cells)[:, None, None]  # (B, Nj, 6, Ni)
         matchf = match.float()
         is_target = match.any(-1)
-        flags = torch.cat([dvec.float(), dest.float() / self.config.coord_scale, is_target[..., None].float(),
-                           occ.any(-1, keepdim=True).float()], -1)
+        flags = torch.cat(
+            [
+                dvec.float(),
+                dest.float() / self.config.coord_scale,
+                is_target[..., None].float(),
+                occ.any(-1, keepdim=True).float(),
+            ],
+            -1,
+        )
         entry_at = torch.einsum("bjke,bed->bjkd", matchf, self.slot_e(he))
         hidden = torch.relu(self.slot_h(hm)[:, :, None] + entry_at + self.slot_f(flags))  # (B, Nj, 6, D)
         tm = torch.einsum("bie,bjke->bijk", enc.same_type.float(), matchf) > 0.5
         in_place = occ.permute(0, 3, 1, 2)  # (B, Ni, Nj, 6): the slot is i's own cell (a re-orientation)
-        s0, s1 = (torch.bmm(self.query[c](hm), self.key[c](hidden).view(b, n * FACES, d).transpose(1, 2))
-                  .view(b, n, n, FACES) for c in range(2))
+        s0, s1 = (
+            torch.bmm(self.query[c](hm), self.key[c](hidden).view(b, n * FACES, d).transpose(1, 2)).view(
+                b, n, n, FACES
+            )
+            for c in range(2)
+        )
         move = torch.where(tm, s1, s0) / math.sqrt(d) + self.flag_bias[0] * tm + self.flag_bias[1] * in_place
         mask = legal_moves(obs)
         # a state with no legal move at all (only N = 1) would give NaNs; fall back to uniform there
@@ -322,8 +364,9 @@ class SequencePolicy(nn.Module):
         return h_move + (pm * h_cond).sum(-1)
 
     @staticmethod
-    def select(out: PolicyOutput, deterministic: bool, generator: torch.Generator | None = None
-               ) -> torch.Tensor:
+    def select(
+        out: PolicyOutput, deterministic: bool, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """Actions from a forward pass: the joint mode, or an exact sample of the factorised policy."""
         b, n = out.move_logits.shape[:2]
         rows = torch.arange(b, device=out.move_logits.device)
@@ -339,8 +382,9 @@ class SequencePolicy(nn.Module):
         return m * NUM_ORIENTATIONS + o
 
     @torch.no_grad()
-    def act(self, obs: Obs, deterministic: bool = False, generator: torch.Generator | None = None
-            ) -> torch.Tensor:
+    def act(
+        self, obs: Obs, deterministic: bool = False, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """(B,) long flat actions; always legal (where any legal action exists)."""
         return self.select(self(obs), deterministic, generator)
 
@@ -369,15 +413,33 @@ class Discriminator(nn.Module):
         is_target = match.any(-1)
         req = torch.where(is_target, (match.long() * enc.t_orient).sum(-1), ANY)
         occ = cell_key(dest)[:, None] == cell_key(cells)  # (B, N)
-        flags = torch.stack([is_target, (match & enc.same_type[rows, i]).any(-1), o == req, occ[rows, i],
-                             occ.any(-1), is_target & (req == ANY)], -1).float()
-        feats = torch.cat([hm[rows, i], hm[rows, j], torch.einsum("be,bed->bd", match.float(), he),
-                           self.orient_emb(self.encoder.rot9[o]), hm.mean(1), he.mean(1), dvec.float(),
-                           dest.float() / self.config.coord_scale, flags], -1)
+        flags = torch.stack(
+            [
+                is_target,
+                (match & enc.same_type[rows, i]).any(-1),
+                o == req,
+                occ[rows, i],
+                occ.any(-1),
+                is_target & (req == ANY),
+            ],
+            -1,
+        ).float()
+        feats = torch.cat(
+            [
+                hm[rows, i],
+                hm[rows, j],
+                torch.einsum("be,bed->bd", match.float(), he),
+                self.orient_emb(self.encoder.rot9[o]),
+                hm.mean(1),
+                he.mean(1),
+                dvec.float(),
+                dest.float() / self.config.coord_scale,
+                flags,
+            ],
+            -1,
+        )
         return self.head(feats).squeeze(-1)
 
     def forward(self, obs: Obs, actions: torch.Tensor) -> torch.Tensor:
         """(B,) D(s, a) in (0, 1)."""
         return torch.sigmoid(self.logits(obs, actions))
-
-

@@ -47,8 +47,14 @@ class ReplayBuffer:
     def __init__(self, capacity: int, n: int, faces: int = 6) -> None:
         self.capacity, self.n, self.mask_len = capacity, n, n * n * faces
         self.pos = self.size = 0
-        shapes = {"cells": (n, 3), "orientations": (n,), "types": (n,), "target_cells": (n, 3),
-                  "target_types": (n,), "target_orientations": (n,)}
+        shapes = {
+            "cells": (n, 3),
+            "orientations": (n,),
+            "types": (n,),
+            "target_cells": (n, 3),
+            "target_types": (n,),
+            "target_orientations": (n,),
+        }
         # uninitialised (only rows < size are ever read): a large buffer costs memory as it fills
         self.data: dict[str, torch.Tensor] = {}
         for prefix in ("", "next_"):
@@ -72,8 +78,14 @@ class ReplayBuffer:
         self.data[prefix + "satisfied"][rows] = obs["satisfied"].bool().cpu()
         self.data[prefix + "move_mask"][rows] = pack_bits(obs["move_mask"].bool().flatten(1)).cpu()
 
-    def add(self, obs: ObsBatch, actions: torch.Tensor, rewards: torch.Tensor, next_obs: ObsBatch,
-            terminated: torch.Tensor) -> None:
+    def add(
+        self,
+        obs: ObsBatch,
+        actions: torch.Tensor,
+        rewards: torch.Tensor,
+        next_obs: ObsBatch,
+        terminated: torch.Tensor,
+    ) -> None:
         """Add a batch of B transitions (B <= capacity)."""
         b = len(actions)
         rows = (self.pos + torch.arange(b)) % self.capacity
@@ -91,17 +103,23 @@ class ReplayBuffer:
         obs["move_mask"] = unpack_bits(self.data[prefix + "move_mask"][idx], self.mask_len)
         return obs
 
-    def sample(self, batch_size: int, generator: torch.Generator | None = None
-               ) -> tuple[ObsBatch, torch.Tensor, torch.Tensor, ObsBatch, torch.Tensor]:
+    def sample(
+        self, batch_size: int, generator: torch.Generator | None = None
+    ) -> tuple[ObsBatch, torch.Tensor, torch.Tensor, ObsBatch, torch.Tensor]:
         """(obs, actions, rewards, next_obs, terminated), uniformly with replacement."""
         idx = torch.randint(self.size, (batch_size,), generator=generator)
-        return (self._get(idx, ""), self.data["actions"][idx], self.data["rewards"][idx],
-                self._get(idx, "next_"), self.data["terminated"][idx])
+        return (
+            self._get(idx, ""),
+            self.data["actions"][idx],
+            self.data["rewards"][idx],
+            self._get(idx, "next_"),
+            self.data["terminated"][idx],
+        )
 
     # -- persistence -------------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str]) -> None:
         """Atomically write the filled rows (safetensors)."""
-        tensors = {k: v[:self.size].contiguous() for k, v in self.data.items()}
+        tensors = {k: v[: self.size].contiguous() for k, v in self.data.items()}
         meta = {"pos": str(self.pos), "size": str(self.size), "n": str(self.n)}
         write_bytes_atomic(Path(path), st_save(tensors, metadata=meta))
 

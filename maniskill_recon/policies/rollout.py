@@ -69,8 +69,9 @@ def make_source(task: str, scramble_min: int = 1, scramble_max: int = 8) -> Task
     return ScrambleSource(tasks[0], scramble_min, scramble_max)
 
 
-def make_env(source: TaskSource, num_envs: int, seed: int, max_steps: int | None = None
-             ) -> BatchedSpacecraftReconfigEnv:
+def make_env(
+    source: TaskSource, num_envs: int, seed: int, max_steps: int | None = None
+) -> BatchedSpacecraftReconfigEnv:
     return BatchedSpacecraftReconfigEnv(num_envs, source, max_steps=max_steps, full_mask=False, seed=seed)
 
 
@@ -111,10 +112,17 @@ class Rollout:
     episodes: list[dict[str, float]]  # finished episodes: return, length, success
 
 
-def collect_rollout(policy: SequencePolicy, env: BatchedSpacecraftReconfigEnv, obs: ObsBatch, steps: int,
-                    gamma: float, generator: torch.Generator | None = None,
-                    value_net: SequencePolicy | None = None, reward_fn: RewardFn | None = None,
-                    tracker: EpisodeTracker | None = None) -> Rollout:
+def collect_rollout(
+    policy: SequencePolicy,
+    env: BatchedSpacecraftReconfigEnv,
+    obs: ObsBatch,
+    steps: int,
+    gamma: float,
+    generator: torch.Generator | None = None,
+    value_net: SequencePolicy | None = None,
+    reward_fn: RewardFn | None = None,
+    tracker: EpisodeTracker | None = None,
+) -> Rollout:
     """Sample ``steps`` steps of ``policy`` (no gradient); ``value_net`` (default ``policy``) gives the
     values and the bootstrap of truncated episodes (A3C passes its target network)."""
     value_net = value_net or policy
@@ -143,8 +151,16 @@ def collect_rollout(policy: SequencePolicy, env: BatchedSpacecraftReconfigEnv, o
             dones.append(done.float())
             obs = next_obs
     episodes = tracker.pop() if tracker is not None else []
-    return Rollout(cat_obs(parts), torch.stack(acts), torch.stack(logps), torch.stack(vals),
-                   torch.stack(rews), torch.stack(dones), obs, episodes)
+    return Rollout(
+        cat_obs(parts),
+        torch.stack(acts),
+        torch.stack(logps),
+        torch.stack(vals),
+        torch.stack(rews),
+        torch.stack(dones),
+        obs,
+        episodes,
+    )
 
 
 class EpisodeTracker:
@@ -159,8 +175,9 @@ class EpisodeTracker:
         self.ret += reward
         self.len += 1
         for i in done.nonzero().flatten().tolist():
-            self.finished.append({"return": float(self.ret[i]), "length": int(self.len[i]),
-                                  "success": float(success[i])})
+            self.finished.append(
+                {"return": float(self.ret[i]), "length": int(self.len[i]), "success": float(success[i])}
+            )
         self.ret[done] = 0.0
         self.len[done] = 0
 
@@ -169,8 +186,9 @@ class EpisodeTracker:
         return out
 
 
-def nstep_returns(rewards: torch.Tensor, dones: torch.Tensor, bootstrap: torch.Tensor, gamma: float
-                  ) -> torch.Tensor:
+def nstep_returns(
+    rewards: torch.Tensor, dones: torch.Tensor, bootstrap: torch.Tensor, gamma: float
+) -> torch.Tensor:
     """(T, B) discounted n-step returns ``R_i = r_i + gamma (1 - done_i) R_{i+1}``, ``R_T = bootstrap``."""
     out = torch.empty_like(rewards)
     ret = bootstrap
@@ -180,8 +198,14 @@ def nstep_returns(rewards: torch.Tensor, dones: torch.Tensor, bootstrap: torch.T
     return out
 
 
-def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_value: torch.Tensor,
-        gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+def gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    dones: torch.Tensor,
+    last_value: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(advantages, returns), each (T, B): generalised advantage estimation."""
     adv = torch.empty_like(rewards)
     last = torch.zeros_like(last_value)
@@ -196,9 +220,14 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_v
 
 # -- evaluation ----------------------------------------------------------------------------------
 @torch.no_grad()
-def greedy_episodes(policy: SequencePolicy, env: BatchedSpacecraftReconfigEnv, obs: ObsBatch,
-                    lb0: torch.Tensor, generator: torch.Generator, deterministic: bool = True
-                    ) -> dict[str, torch.Tensor]:
+def greedy_episodes(
+    policy: SequencePolicy,
+    env: BatchedSpacecraftReconfigEnv,
+    obs: ObsBatch,
+    lb0: torch.Tensor,
+    generator: torch.Generator,
+    deterministic: bool = True,
+) -> dict[str, torch.Tensor]:
     """Play one episode in every env of ``env`` (already reset to ``obs``); per-episode tensors:
     ``success``, ``moves`` (steps taken), ``lb`` (LB at the start) and ``return`` (summed reward)."""
     was_training = policy.training
@@ -224,26 +253,37 @@ def summarise_episodes(ep: dict[str, torch.Tensor]) -> dict[str, float]:
     solved = success & (lb > 0)
     nan = float("nan")
     ratio = (moves[solved].float() / lb[solved].float()).mean().item() if solved.any() else nan
-    return {"success_rate": success.float().mean().item(),
-            "mean_moves": moves[success].float().mean().item() if success.any() else nan,
-            "moves_per_lb": ratio,
-            "mean_return": ep["return"].mean().item(), "mean_lb": lb.float().mean().item()}
+    return {
+        "success_rate": success.float().mean().item(),
+        "mean_moves": moves[success].float().mean().item() if success.any() else nan,
+        "moves_per_lb": ratio,
+        "mean_return": ep["return"].mean().item(),
+        "mean_lb": lb.float().mean().item(),
+    }
 
 
-def evaluate_policy(policy: SequencePolicy, source: TaskSource, episodes: int = 64, seed: int = 12345,
-                    max_steps: int | None = None, deterministic: bool = True) -> dict[str, float]:
+def evaluate_policy(
+    policy: SequencePolicy,
+    source: TaskSource,
+    episodes: int = 64,
+    seed: int = 12345,
+    max_steps: int | None = None,
+    deterministic: bool = True,
+) -> dict[str, float]:
     """``episodes`` greedy episodes (one per env of a batched env, seeded, so the tasks are the same on
     every call): success rate, mean moves of the solved, mean moves / LB of the solved, mean return, env
     steps."""
     env = make_env(source, episodes, seed, max_steps)
     obs, info = env.reset(seed=seed)
-    ep = greedy_episodes(policy, env, obs, info["lower_bound"].clone(), torch.Generator().manual_seed(seed),
-                         deterministic)
+    ep = greedy_episodes(
+        policy, env, obs, info["lower_bound"].clone(), torch.Generator().manual_seed(seed), deterministic
+    )
     return {**summarise_episodes(ep), "env_steps": int(ep["moves"].max().item()) * episodes}
 
 
-def evaluate_tasks(policy: SequencePolicy, tasks: Sequence[Task], max_steps: int | None = None,
-                   seed: int = 12345) -> dict[str, torch.Tensor]:
+def evaluate_tasks(
+    policy: SequencePolicy, tasks: Sequence[Task], max_steps: int | None = None, seed: int = 12345
+) -> dict[str, torch.Tensor]:
     """Every task of ``tasks`` (same module count) played once, greedily; per-episode tensors as
     :func:`greedy_episodes` returns them, in the order of ``tasks``."""
     env = make_env(TaskList(tasks), len(tasks), seed, max_steps)
@@ -274,21 +314,32 @@ def load_optimizer_tensors(opt: torch.optim.Optimizer, flat: dict[str, torch.Ten
             state[name] = value.clone()
 
 
-def save_training_state(run_dir: str | os.PathLike[str], model: SequencePolicy, opt: torch.optim.Optimizer,
-                        step: int, extra: dict[str, Any] | None = None, name: str = "policy") -> Path:
+def save_training_state(
+    run_dir: str | os.PathLike[str],
+    model: SequencePolicy,
+    opt: torch.optim.Optimizer,
+    step: int,
+    extra: dict[str, Any] | None = None,
+    name: str = "policy",
+) -> Path:
     """Atomically write ``run_dir/{name}.safetensors`` (+ sidecar) and ``run_dir/{name}.optim.safetensors``.
 
     The optimiser file is written first and the step goes into the policy's sidecar, which is written
     last, so a crash leaves the previous complete checkpoint or the new one.
     """
     run_dir = Path(run_dir)
-    write_bytes_atomic(run_dir / f"{name}.optim.safetensors",
-                  st_save(optimizer_tensors(opt), metadata={"step": str(step)}))
+    write_bytes_atomic(
+        run_dir / f"{name}.optim.safetensors", st_save(optimizer_tensors(opt), metadata={"step": str(step)})
+    )
     return save_checkpoint(model, run_dir / f"{name}.safetensors", extra={"step": step, **(extra or {})})
 
 
-def load_training_state(run_dir: str | os.PathLike[str], model: SequencePolicy,
-                        opt: torch.optim.Optimizer | None = None, name: str = "policy") -> int:
+def load_training_state(
+    run_dir: str | os.PathLike[str],
+    model: SequencePolicy,
+    opt: torch.optim.Optimizer | None = None,
+    name: str = "policy",
+) -> int:
     """Load weights (in place) and optimiser state written by :func:`save_training_state`.
 
     Returns the saved step.

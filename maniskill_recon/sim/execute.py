@@ -1,7 +1,7 @@
 """Play a reconfiguration plan in SAPIEN: walk, grasp, carry, dock, release, move after move.
 
-The carries are always simulated; the walks are simulated with ``walking="physical"`` and only
-planned (the arm's joints set along the planned swings) with the default ``"kinematic"``
+The carries are always simulated; the walks are simulated with the default
+``walking="physical"`` and only planned (not played in physics) with ``"kinematic"``
 (``report["walking"]`` says which):
 
 * **Carries.** Each move runs in its own ``SpacecraftHandling-v1`` episode built on the current
@@ -11,14 +11,15 @@ planned (the arm's joints set along the planned swings) with the default ``"kine
   retreat, swing, dock); the links collide with the structure, the env latches and releases the
   module. Joint tracking, contacts and the module's final pose are measured in the simulation.
 * **Walking** (physical mode). Between carries the arm walks along the surface map's A* footholds
-  (:mod:`maniskill_recon.sim.walking` plans each swing: lift, quintic swing, lower; the fewest
-  colliding samples of the chain model). Every swing is one ``SpacecraftWalkStep-v1`` episode
-  rooted at the foot that stands, PD-tracking the swing; a foot that ends more than 2 mm / 0.5 deg
-  off its foothold stops the run. Then the role swap: the next episode is rooted at the foot that
-  just docked (the same URDF: walker5 is symmetric), at the joint vector :func:`~maniskill_recon.sim
-  .walking.reroot` gives. A last swing brings the free foot to the carry's start pose. Each
-  episode starts from the planned joint vector; the previous episode ended within the foot error
-  the report gives (``max_foot_error_mm``) of it.
+  (:mod:`maniskill_recon.sim.walking` plans each swing: lift, quintic swing, lower, free of the arm
+  model's collisions with the structure and itself; a step with no such swing is detoured around,
+  and when no detour helps the run stops before the arm moves). Every swing is one
+  ``SpacecraftWalkStep-v1`` episode rooted at the foot that stands, PD-tracking the swing; a foot
+  that ends more than 2 mm / 0.5 deg off its foothold stops the run. Then the role swap: the next
+  episode is rooted at the foot that just docked (the same URDF: walker5 is symmetric), at the joint
+  vector :func:`~maniskill_recon.sim .walking.reroot` gives. A last swing brings the free foot to
+  the carry's start pose. Each episode starts from the planned joint vector; the previous episode
+  ended within the foot error the report gives (``max_foot_error_mm``) of it.
 
 The arm starts on the first move's base face at that carry's start pose. A move that the arm
 cannot do (illegal, or not executable from a walkable base) stops the run before anything moves,
@@ -264,16 +265,15 @@ def execute_plan(
     plan: Plan,
     video: str | os.PathLike[str] | None = None,
     report: str | os.PathLike[str] | None = None,
-    walking: str = "kinematic",
+    walking: str = "physical",
 ) -> dict[str, Any]:
     """Execute ``plan`` move by move (see the module docstring) and return the report dict.
 
     ``report["success"]``: every move executed and every target module within 2 mm and 0.5 deg of
     its lattice pose. On the first failing move the run stops: ``failed_move``/``reason`` say which
     and why, ``moves[-1]`` holds it. ``video``: an mp4 of what is simulated (optional, slow).
-    ``walking="kinematic"`` (the default) plans the walks but does not simulate them (the carries
-    always are); ``"physical"`` simulates every swing too (see the module docstring for how far that
-    gets). The report says which.
+    ``walking="physical"`` (the default) simulates every swing; ``"kinematic"`` plans the walks but
+    does not simulate them (the carries always are). The report says which.
     """
     if walking not in ("physical", "kinematic"):
         raise ValueError(f"walking must be 'physical' or 'kinematic', not {walking!r}")
@@ -324,7 +324,9 @@ def _execute_plan(
                 assert np.allclose(root, setup.base_pose), "the walk must end on the carry's base frame"
                 # The free foot swings from where it is to the carry's start pose P1.
                 cubes = np.asarray(config.cells, dtype=float) * L
-                _, _, sw = plan_swing(root, q, [(0, setup.init_qpos)], cubes, land=False)
+                hits, _, sw = plan_swing(root, q, [(0, setup.init_qpos)], cubes, land=False)
+                if hits:
+                    raise WalkError("no collision-free swing to the carry's start pose")
                 start = root @ fk(setup.init_qpos)
                 account(walk_stats, root, cubes, sw, run(root, q, sw, start, False) if run else None)
             except WalkError as err:

@@ -31,8 +31,13 @@ def compose_raw_poses(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     w, u = qa[:, :1], qa[:, 1:]
     t = 2.0 * torch.linalg.cross(u, b[:, :3])
     p = a[:, :3] + b[:, :3] + w * t + torch.linalg.cross(u, t)
-    q = torch.cat([w * qb[:, :1] - (u * qb[:, 1:]).sum(-1, keepdim=True),
-                   w * qb[:, 1:] + qb[:, :1] * u + torch.linalg.cross(u, qb[:, 1:])], -1)
+    q = torch.cat(
+        [
+            w * qb[:, :1] - (u * qb[:, 1:]).sum(-1, keepdim=True),
+            w * qb[:, 1:] + qb[:, :1] * u + torch.linalg.cross(u, qb[:, 1:]),
+        ],
+        -1,
+    )
     return torch.cat([p, q], -1)
 
 

@@ -18,28 +18,17 @@ import numpy as np
 
 from maniskill_recon.assets import ASSETS_DIR, bundled_task, default_task
 from maniskill_recon.kinematics import MODULE_EDGE_M, fk_batch, ik
-from maniskill_recon.kinematics.constants import FOOT_PLATE_SIZE_M, JOINT_VELOCITY_RAD_S, LINK_RADIUS_M
+from maniskill_recon.kinematics.constants import JOINT_VELOCITY_RAD_S
 from maniskill_recon.model import Configuration, Move, Task
 from maniskill_recon.model.files import load_task
 from maniskill_recon.model.orientation import DIRECTION_TUPLES, ROTATION_FACES, ROTATION_MATRICES
-from maniskill_recon.motion import HandlingPath, chain_collides, face_frame, handling_path, joint_positions
+from maniskill_recon.motion import HandlingPath, chain_collides, face_frame, handling_path, self_collides
 from maniskill_recon.motion.surface_map import COLLISION_MARGIN_M, chain_samples
 
 L = MODULE_EDGE_M
 MESH_DIR = ASSETS_DIR / "modules"
 #: Largest joint step between the collision-checked samples of the swing (a straight joint line).
 SWING_STEP_RAD = 0.02
-#: Self-collision: link axes sampled at 25 points, each foot plate as its circumscribed sphere.
-_T = np.linspace(0.0, 1.0, 25)
-FOOT_RADIUS_M = float(np.hypot(*FOOT_PLATE_SIZE_M[:2]) / 2)
-_LINK_GAP, _FOOT_GAP = 2 * LINK_RADIUS_M + 0.01, FOOT_RADIUS_M + LINK_RADIUS_M + 0.01
-#: (point set a, point set b, minimum distance); sets 0..3 are links 1..4, 4 is foot_a, 5 foot_b.
-#: Neighbouring links are never checked: their joint keeps them apart.
-_SELF_PAIRS = (
-    [(0, 2, _LINK_GAP), (0, 3, _LINK_GAP), (1, 3, _LINK_GAP), (4, 5, 2 * FOOT_RADIUS_M)]
-    + [(4, k, _FOOT_GAP) for k in (1, 2, 3)]
-    + [(5, k, _FOOT_GAP) for k in (0, 1, 2)]
-)
 #: Points 2 mm inside the surface of a module (a 5 x 5 x 5 grid's outer shell), module frame.
 _g = np.stack(np.meshgrid(*[np.linspace(-1.0, 1.0, 5)] * 3, indexing="ij"), -1).reshape(-1, 3)
 _SHELL = _g[np.abs(_g).max(axis=1) == 1.0] * (L / 2 - 2e-3)
@@ -111,20 +100,6 @@ def _duration(q: np.ndarray) -> float:
     """Quintic segment time keeping the peak joint speed (15/8 of the mean) under the limit."""
     travel = np.maximum(np.abs(q[-1] - q[0]), np.abs(np.diff(q, axis=0)).sum(axis=0))
     return max(1.0, 1.2 * 1.875 * float(np.max(travel / np.asarray(JOINT_VELOCITY_RAD_S))))
-
-
-def self_collides(q: np.ndarray) -> np.ndarray:
-    """``(N,)`` whether each configuration of ``q`` (``(N, 5)``) brings two links, or a foot and a
-    link, closer than their radii allow (neighbouring links excepted: their joint keeps them apart)."""
-    q = np.atleast_2d(q)
-    J = joint_positions(q)
-    links = J[:, :-1, None] + _T[:, None] * (J[:, 1:, None] - J[:, :-1, None])  # (N, 4, 25, 3)
-    sets = [links[:, k] for k in range(4)] + [J[:, :1], J[:, 4:]]
-    hit = np.zeros(len(q), dtype=bool)
-    for a, b, gap in _SELF_PAIRS:
-        close = np.linalg.norm(sets[a][:, :, None] - sets[b][:, None], axis=-1) < gap
-        hit |= close.any(axis=(1, 2))
-    return hit
 
 
 def _collides(q: np.ndarray, P_base: np.ndarray, obstacles: np.ndarray, in_foot: np.ndarray) -> bool:

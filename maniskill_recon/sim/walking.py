@@ -3,20 +3,25 @@
 A step lifts the free foot off its face along the normal, swings it on quintic joint trajectories
 (eq. 6) and lowers it along the next face's normal onto a collision-free closed-form IK solution
 there. Of all rolls and IK branches at the next face, the swing with the fewest colliding samples
-(links as capsules against the cubes, and against each other) wins, then the least joint travel;
-higher lifts, then via postures, are tried only while every simpler swing touches something.
+(links as capsules against the cubes, and against each other: :mod:`maniskill_recon.motion
+.self_collision`) wins, then the least joint travel; higher lifts are tried only while every
+lower swing touches something; when every direct swing does, the arm stands up straight between
+the lifted ends (rests upright, turns, bends down), and when that touches too, RRT-Connect
+(:mod:`maniskill_recon.motion.joint_planner`) finds rest postures between them.
 After the step comes the **role swap**: walker5 is symmetric (a1 = a4, a2 = a3), so the arm seen
 from its other end is again a walker5 chain; :func:`reroot` gives its joint vector.
 
 :func:`walk` plans the steps; with a ``run`` callback (:func:`maniskill_recon.sim.execute
 .execute_plan` passes one that plays a ``SpacecraftWalkStep-v1`` episode) every swing is also
-simulated, and a foot that misses its foothold stops the walk.
+simulated, and a foot that misses its foothold stops the walk. A step whose every swing
+touches something is never taken: the walk detours, and raises :class:`WalkError` when no
+detour helps.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,17 +30,33 @@ import numpy as np
 
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, ik
 from maniskill_recon.model import Configuration
-from maniskill_recon.motion import chain_collides, joint_positions, quintic, quintic_eval
-from maniskill_recon.motion.surface_map import COLLISION_MARGIN_M, SurfaceMap
+from maniskill_recon.motion import chain_clearance, chain_collides, joint_positions, quintic, quintic_eval
+from maniskill_recon.motion.joint_planner import Blocked, rrt_connect
+from maniskill_recon.motion.self_collision import SELF_GAP_M, self_clearance, self_collides
+from maniskill_recon.motion.surface_map import (
+    COLLISION_MARGIN_M,
+    SAMPLE_SPACING_M,
+    SurfaceMap,
+    foot_b_clearance,
+)
 from maniskill_recon.motion.trajectory import _sample_times, cartesian_line, translated
-from maniskill_recon.sim.handling_plan import L, _duration, _inv, self_collides
+from maniskill_recon.sim.handling_plan import L, _duration, _inv
 
 #: Lift heights of the free foot, tried in turn until a swing clears the structure.
 LIFTS_M = (L, 2 * L, 3 * L)
 #: Joint-position match required by the role swap (the reversed chain must be the same arm).
 REROOT_TOL_M = 1e-6
-#: Clearance preferred (not required) beyond the collision model's margin.
+#: Clearance preferred beyond the collision model's margins (the PD loop lags ~2 cm at the tip):
+#: a tie-break among direct swings, and asked of RRT-Connect's paths away from their ends.
 SWING_CLEARANCE_M = 0.03
+#: Margin of foot_b's end (exact spheres; its axis points 2 cm apart) against the cubes.
+FOOT_B_MARGIN_M = SAMPLE_SPACING_M / 2
+#: Joint distance from a swing's lifted ends within which RRT-Connect asks no extra clearance.
+END_ZONE_RAD = 0.3
+#: ``collides(qs)``: ``(N, 5)`` postures -> ``(N,)`` bools.
+Collides = Callable[[np.ndarray], np.ndarray]
+#: Swing ends (the direct swings' best) handed to RRT-Connect when every direct swing touches.
+RRT_ENDS = 3
 #: Detours (A* without a step whose swing touches something) tried in one walk.
 MAX_DETOURS = 4
 #: Control steps holding the last target at the end of a simulated swing (the PD loop settles).
@@ -102,22 +123,34 @@ def reroot(q: np.ndarray, root: np.ndarray, new_root: np.ndarray) -> np.ndarray:
 
 def lift(q: np.ndarray, height: float = L) -> np.ndarray:
     """Joint samples lifting foot_b (at ``fk(q)``) straight off its face by ``height`` along its
-    normal, on ``q``'s IK branch; just ``q`` when the line leaves the reachable set."""
+    normal, on ``q``'s IK branch (``q`` clipped into the joint limits); just ``q`` when the line
+    leaves the reachable set."""
+    # a measured roll joint may sit a hair beyond +-pi, where the nearest IK branch is the other one
+    q = np.clip(q, *np.asarray(JOINT_LIMITS_RAD).T)
     T = fk(q)
     try:
-        return cartesian_line(T, translated(T, height * T[:3, 2]), 10, q)
+        line = cartesian_line(T, translated(T, height * T[:3, 2]), 10, q)
     except ValueError:
         return q[None]
+    if np.abs(line[0] - q).max() > 1e-6:
+        raise WalkError(f"the lift line starts on another IK branch than {np.round(q, 4).tolist()}")
+    return line
 
 
 def make_swing(
-    q0: np.ndarray, q1: np.ndarray, height: float = L, via: np.ndarray | None = None, land: bool = True
+    q0: np.ndarray,
+    q1: np.ndarray,
+    height: float | tuple[float, float] = L,
+    vias: Sequence[np.ndarray] = (),
+    land: bool = True,
 ) -> Swing:
-    """Lift off at ``q0`` by ``height``, quintic swing (two, at rest at ``via``, when given), then
-    approach ``q1`` along its face normal (``land``; otherwise end at ``q1`` itself)."""
-    up = lift(q0, height)
-    down = lift(q1, height)[::-1] if land else q1[None]
-    knots = [up[-1], down[0]] if via is None else [up[-1], via, down[0]]
+    """Lift off at ``q0`` by ``height`` (or ``(lift, approach)`` heights), quintic swings at rest
+    at each of ``vias``, then approach ``q1`` along its face normal (``land``; otherwise end at
+    ``q1`` itself)."""
+    up_h, down_h = (height, height) if np.isscalar(height) else height
+    up = lift(q0, up_h)
+    down = lift(q1, down_h)[::-1] if land else q1[None]
+    knots = [up[-1], *vias, down[0]]
     parts: list[tuple[str, Any, float]] = [("line", up, _duration(up) if len(up) > 1 else 0.0)]
     samples = [up]
     for a, b in zip(knots[:-1], knots[1:], strict=True):
@@ -129,20 +162,82 @@ def make_swing(
     return Swing(tuple(parts), np.concatenate(samples), sum(T for _, _, T in parts))
 
 
-def via_points(a: np.ndarray, b: np.ndarray) -> list[np.ndarray]:
-    """Candidate rest postures between two swing ends: the arm straight out along the base normal
-    (into the free cell in front of the base face, away from the structure) with either end's
-    yaw and roll, then the mid posture with the pitch joints folded or stretched; a fixed set."""
-    mid = (a + b) / 2
-    out = [np.array([e[0], 0.0, 0.0, 0.0, e[4]]) for e in (a, b)]
-    for d2 in (-0.6, -0.3, 0.0, 0.3, 0.6):
-        for d3 in (-1.2, -0.6, 0.6, 1.2):
-            v = mid.copy()
-            v[1] += d2
-            v[2] += d3
-            v[3] -= d2 + d3  # keep the foot's pitch roughly where the mid posture had it
-            out.append(np.clip(v, *np.asarray(JOINT_LIMITS_RAD).T))
-    return out
+def free_lift(q: np.ndarray, collides: Collides, height: float = L) -> float | None:
+    """The highest lift (up to ``height``, in ninths of it) of foot_b off its face at ``q`` whose
+    line ``collides`` nowhere; None when even the first ninth collides or the line leaves reach."""
+    up = lift(q, height)
+    if len(up) == 1:
+        return None
+    bad = collides(up[1:])
+    k = len(bad) if not bad.any() else int(np.argmax(bad))
+    return height * k / len(bad) if k else None
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """The arm's collision model for one swing, rooted at ``root`` among the ``cubes``: the chain
+    (:func:`~maniskill_recon.motion.chain_clearance`), itself (:func:`~maniskill_recon.motion
+    .self_clearance`) and foot_b's end (:func:`~maniskill_recon.motion.surface_map
+    .foot_b_clearance`) against every cube but those foot_b stands on at the swing's ends."""
+
+    root: np.ndarray
+    cubes: np.ndarray
+    foot_cubes: np.ndarray
+
+    @classmethod
+    def for_swing(cls, root: np.ndarray, cubes: np.ndarray, ends: Sequence[np.ndarray]) -> ArmModel:
+        """The model of a swing between the postures ``ends`` (its first and last samples)."""
+        keep = np.ones(len(cubes), dtype=bool)
+        for q in ends:
+            F = root @ fk(q)
+            # the cube whose face foot_b is docked on (a measured posture is a hair off the face)
+            under = F[:3, 3] - F[:3, 2] * (L / 2)
+            keep &= np.linalg.norm(cubes - under, axis=1) > L / 4
+        return cls(root, cubes, cubes[keep])
+
+    def clearance(self, qs: np.ndarray) -> np.ndarray:
+        """``(N,)`` smallest clearance beyond the model's margins (negative: a collision)."""
+        return np.minimum.reduce(
+            [
+                chain_clearance(self.root, qs, self.cubes) - COLLISION_MARGIN_M,
+                self_clearance(qs) - SELF_GAP_M,
+                foot_b_clearance(self.root, qs, self.foot_cubes) - FOOT_B_MARGIN_M,
+            ]
+        )
+
+    def collides(self, qs: np.ndarray, clearance: float = 0.0) -> np.ndarray:
+        """``(N,)`` whether each posture comes within ``clearance`` of a collision."""
+        return self.clearance(qs) < clearance
+
+    def blocked(self, clearance: float = 0.0) -> Blocked:
+        """RRT-Connect's test: does any posture come within ``clearance`` of a collision (the
+        structure tests first, the self test only when they pass: most rejected edges hit it)."""
+
+        def blocked(qs: np.ndarray) -> bool:
+            if bool((chain_clearance(self.root, qs, self.cubes) < COLLISION_MARGIN_M + clearance).any()):
+                return True
+            if bool((foot_b_clearance(self.root, qs, self.foot_cubes) < FOOT_B_MARGIN_M + clearance).any()):
+                return True
+            return bool((self_clearance(qs) < SELF_GAP_M + clearance).any())
+
+        return blocked
+
+    def blocked_away_from(self, a: np.ndarray, b: np.ndarray) -> Blocked:
+        """:meth:`blocked` asking :data:`SWING_CLEARANCE_M` more, except within
+        :data:`END_ZONE_RAD` of the ends ``a`` and ``b`` (which sit by the faces)."""
+        strict, plain = self.blocked(SWING_CLEARANCE_M), self.blocked()
+
+        def blocked(qs: np.ndarray) -> bool:
+            near = (np.abs(qs - a).max(axis=1) < END_ZONE_RAD) | (np.abs(qs - b).max(axis=1) < END_ZONE_RAD)
+            return bool((near.any() and plain(qs[near])) or (not near.all() and strict(qs[~near])))
+
+        return blocked
+
+
+def _upright(q: np.ndarray) -> np.ndarray:
+    """The arm straight out along the base normal, away from the structure, with ``q``'s rolls:
+    between two of these only the rolls turn, and the arm sweeps nothing."""
+    return np.array([q[0], 0.0, 0.0, 0.0, q[4]])
 
 
 def plan_swing(
@@ -152,15 +247,11 @@ def plan_swing(
     then the least joint travel: ``(colliding samples, q_end, swing)``."""
     options = []
 
-    def add(q1: np.ndarray, height: float, via: np.ndarray | None = None) -> None:
-        sw = make_swing(q0, q1, height, via, land)
-        inner = sw.samples[1:-1]
-        selfish = self_collides(inner)
-        hits = int((chain_collides(root, inner, cubes) | selfish).sum())
-        # tie-break: fewer samples within SWING_CLEARANCE_M more (the PD loop lags ~2 cm at the tip)
-        near = int(
-            (chain_collides(root, inner, cubes, COLLISION_MARGIN_M + SWING_CLEARANCE_M) | selfish).sum()
-        )
+    def add(q1: np.ndarray, height: float | tuple[float, float], vias: Sequence[np.ndarray] = ()) -> None:
+        sw = make_swing(q0, q1, height, vias, land)
+        clear = ArmModel.for_swing(root, cubes, [q0, q1]).clearance(sw.samples[1:-1])
+        hits = int((clear < 0.0).sum())
+        near = int((clear < SWING_CLEARANCE_M).sum())  # the tie-break
         travel = float(np.abs(np.diff(sw.samples, axis=0)).sum())
         options.append((hits, near, travel, len(options), q1, sw))
 
@@ -169,10 +260,24 @@ def plan_swing(
             add(q1, height)
         if min(o[0] for o in options) == 0:
             break
-    if min(o[0] for o in options) > 0:  # every direct swing touches: rest at a via posture
-        for *_, q1, _ in sorted(options, key=lambda o: o[:4])[:3]:
-            for via in via_points(lift(q0)[-1], lift(q1)[-1] if land else q1):
-                add(q1, L, via)
+    if min(o[0] for o in options) > 0:  # every direct swing touches: stand up straight between
+        for *_, q1, _ in sorted(options, key=lambda o: o[:4])[:RRT_ENDS]:
+            add(q1, L, [_upright(lift(q0)[-1]), _upright(lift(q1)[-1] if land else q1)])
+    if min(o[0] for o in options) > 0:  # that touches too: rest postures from RRT-Connect
+        limits = np.asarray(JOINT_LIMITS_RAD)
+        for k, (*_, q1, _) in enumerate(sorted(options, key=lambda o: o[:4])[:RRT_ENDS]):
+            model = ArmModel.for_swing(root, cubes, [q0, q1])
+            h0, h1 = free_lift(q0, model.collides), free_lift(q1, model.collides) if land else 0.0
+            if h0 is None or h1 is None or (not land and bool(model.collides(q1[None])[0])):
+                continue
+            a, b = lift(q0, h0)[-1], lift(q1, h1)[-1] if land else q1
+            for blocked in (model.blocked_away_from(a, b), model.blocked()):
+                path = rrt_connect(blocked, a, b, limits, seed=k)
+                if path is not None:
+                    add(q1, (h0, h1), path[1:-1])
+                    break
+            if options[-1][0] == 0:
+                break
     hits, _, _, _, q_end, sw = min(options, key=lambda o: o[:4])
     return hits, q_end, sw
 
@@ -198,9 +303,14 @@ def account(
     """Add a swing to a walk's statistics: time, joint travel, samples of the arm model touching
     the structure (``collision_samples``) or itself (``self_collision_samples``), physics."""
     inner = swing.samples[1:-1]
+    model = ArmModel.for_swing(root, cubes, [swing.samples[0], swing.samples[-1]])
     stats["time_s"] += swing.duration
     stats["joint_travel_rad"] += float(np.abs(np.diff(swing.samples, axis=0)).sum())
-    stats["collision_samples"] += int(chain_collides(root, inner, cubes).sum())
+    structure = np.minimum(
+        chain_clearance(root, inner, cubes) - COLLISION_MARGIN_M,
+        foot_b_clearance(root, inner, model.foot_cubes) - FOOT_B_MARGIN_M,
+    )
+    stats["collision_samples"] += int((structure < 0.0).sum())
     stats["self_collision_samples"] += int(self_collides(inner).sum())
     if physics is not None:
         stats["physics"].append(physics)
@@ -252,7 +362,7 @@ def walk(
                 candidate = path[:k] + smap.path(a, path[-1], avoid=avoid)
             except nx.NetworkXNoPath:
                 break
-        if best is None:
+        if best is None or best[0][0] > 0:
             raise WalkError(f"no collision-free step from surface node {a}")
         (_, q_step, sw), path = best
         account(stats, root, cubes, sw, run(root, q, sw, root @ fk(q_step), True) if run else None)

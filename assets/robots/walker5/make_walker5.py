@@ -37,11 +37,8 @@ REPO_ROOT = HERE.parents[2]
 CONSTANTS_PATH = REPO_ROOT / "maniskill_recon" / "kinematics" / "constants.py"
 DEFAULT_OUT = HERE / "walker5.urdf"
 
-#: Axial gap between the foot plate and the first/last link tube.
-PLATE_GAP_M = 0.01
 #: Pitch-joint hubs (cylinders along y) slightly wider than the tubes; tubes stop short of them.
 HUB_RADIUS_SCALE = 1.0
-HUB_LENGTH_SCALE = 2.2
 TUBE_END_CLEARANCE_SCALE = 1.05
 
 
@@ -117,10 +114,10 @@ def arm_link(index: int, c: ModuleType) -> str:
     a = c.LINK_LENGTHS_M[index - 1]
     r = c.LINK_RADIUS_M
     plate = c.FOOT_PLATE_SIZE_M[2]
-    hub_r, hub_len = HUB_RADIUS_SCALE * r, HUB_LENGTH_SCALE * r
+    hub_r, hub_len = HUB_RADIUS_SCALE * r, c.HUB_LENGTH_M
     # Tube ends: clear of the foot plates at the roll ends, clear of the hubs at the pitch ends.
-    start = plate + PLATE_GAP_M if index == 1 else TUBE_END_CLEARANCE_SCALE * hub_r
-    end = a - (plate + PLATE_GAP_M) if index == 4 else a - TUBE_END_CLEARANCE_SCALE * hub_r
+    start = plate + c.PLATE_GAP_M if index == 1 else TUBE_END_CLEARANCE_SCALE * hub_r
+    end = a - (plate + c.PLATE_GAP_M) if index == 4 else a - TUBE_END_CLEARANCE_SCALE * hub_r
     body = both(
         cylinder(r, end - start), (0.0, 0.0, (start + end) / 2), (0.0, 0.0, 0.0), f"link{index}_tube", "tube"
     )

@@ -1,0 +1,123 @@
+"""Tests of the arm's self-collision model, the joint-space RRT-Connect and the swing planner."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk_batch
+from maniskill_recon.kinematics.constants import HUB_LENGTH_M, LINK_RADIUS_M
+from maniskill_recon.motion import joint_positions, self_clearance, self_collides
+from maniskill_recon.motion.joint_planner import edge_free, rrt_connect, shortcut
+from maniskill_recon.motion.self_collision import (
+    FOOT_HUBS,
+    FOOT_LINKS,
+    FOOT_TILE_RADIUS_M,
+    FOOT_TILES,
+    LINK_PAIRS,
+    point_segment_distance,
+    segment_distance,
+)
+from maniskill_recon.motion.surface_map import pitch_axis
+
+coords = st.floats(-2.0, 2.0, allow_nan=False)
+points = st.tuples(coords, coords, coords).map(np.array)
+
+
+def _dense(a: np.ndarray, b: np.ndarray, n: int = 2001) -> np.ndarray:
+    return a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+
+
+@settings(max_examples=200, deadline=None)
+@given(points, points, points, points)
+def test_segment_distance_is_the_dense_minimum(p1, q1, p2, q2) -> None:
+    if np.linalg.norm(q1 - p1) < 1e-3 or np.linalg.norm(q2 - p2) < 1e-3:
+        return
+    A, B = _dense(p1, q1), _dense(p2, q2)
+    brute = float(np.min(np.linalg.norm(A[:, None] - B[None, ::20], axis=-1)))
+    d = float(segment_distance(p1, q1, p2, q2))
+    # exact: never above the sampled minimum, and below it by at most the sample spacing
+    assert d <= brute + 1e-9
+    assert d >= brute - 20 * max(np.linalg.norm(q2 - p2), np.linalg.norm(q1 - p1)) / 2000
+
+
+def test_segment_distance_parallel_and_crossing() -> None:
+    z = np.zeros(3)
+    x = np.array([1.0, 0.0, 0.0])
+    assert segment_distance(z, x, z + [0.5, 0.3, 0.0], x + [0.5, 0.3, 0.0]) == pytest.approx(0.3)
+    assert segment_distance(z, x, z + [1.5, 0.3, 0.0], x + [1.5, 0.3, 0.0]) == pytest.approx(
+        np.hypot(0.5, 0.3)
+    )
+    assert segment_distance(z, x, np.array([0.5, -1.0, 0.2]), np.array([0.5, 1.0, 0.2])) == pytest.approx(0.2)
+    assert point_segment_distance(np.array([2.0, 1.0, 0.0]), z, x) == pytest.approx(np.hypot(1.0, 1.0))
+
+
+def _brute_clearance(q: np.ndarray) -> float:
+    """The model's clearance by dense sampling of the link axes (1 mm), from its definition."""
+    J = joint_positions(q)
+    axes = [_dense(J[k], J[k + 1], 751) for k in range(4)]
+    feet = [FOOT_TILES[:, :3], (fk_batch(q[None])[0] @ FOOT_TILES.T)[:3].T]
+    r, rt = LINK_RADIUS_M, FOOT_TILE_RADIUS_M
+    gaps = [np.linalg.norm(axes[i][:, None] - axes[k][None], axis=-1).min() - 2 * r for i, k in LINK_PAIRS]
+    y = pitch_axis(q)
+    hub = [_dense(J[k] - y * HUB_LENGTH_M / 2, J[k] + y * HUB_LENGTH_M / 2, 177) for k in range(4)]
+    for tiles, links, hubs in zip(feet, FOOT_LINKS, FOOT_HUBS, strict=True):
+        gaps += [np.linalg.norm(tiles[:, None] - axes[k][None], axis=-1).min() - rt - r for k in links]
+        gaps += [np.linalg.norm(tiles[:, None] - hub[k][None], axis=-1).min() - rt - r for k in hubs]
+    gaps.append(np.linalg.norm(feet[0][:, None] - feet[1][None], axis=-1).min() - 2 * rt)
+    return float(min(gaps))
+
+
+def test_self_clearance_matches_dense_sampling() -> None:
+    rng = np.random.default_rng(3)
+    q = rng.uniform(*np.asarray(JOINT_LIMITS_RAD).T, size=(40, 5))
+    got = self_clearance(q)
+    want = np.array([_brute_clearance(x) for x in q])
+    np.testing.assert_allclose(got, want, atol=2e-3)
+    assert (got <= want + 1e-9).all()  # the closed form is never more optimistic than the samples
+    assert got.min() < 0.0 < got.max()  # both colliding and free postures were drawn
+
+
+def test_self_clearance_of_the_straight_arm_and_a_fold() -> None:
+    # straight: foot_a's centre tile (plate mid-thickness) to link2, which starts at j2 (0.5 m up)
+    assert self_clearance(np.zeros(5))[0] == pytest.approx(0.5 - 0.015 - FOOT_TILE_RADIUS_M - LINK_RADIUS_M)
+    assert not self_collides(np.zeros((1, 5)))[0]
+    # j3 and j4 folded to their limits bring foot_b back onto link1 and foot_a
+    folded = np.array([[0.0, 0.0, 2.87, 2.87, 0.0]])
+    assert self_collides(folded)[0]
+
+
+def _maze(qs: np.ndarray) -> bool:
+    """A wall at x in [0.4, 0.6] with an opening above y = 0.8."""
+    return bool(((np.abs(qs[:, 0] - 0.5) < 0.1) & (qs[:, 1] < 0.8)).any())
+
+
+def test_rrt_connect_finds_a_free_path_through_the_opening() -> None:
+    box = np.array([[0.0, 1.0], [0.0, 1.0]])
+    start, goal = np.array([0.1, 0.1]), np.array([0.9, 0.1])
+    path = rrt_connect(_maze, start, goal, box, seed=1)
+    assert path is not None
+    np.testing.assert_array_equal(path[0], start)
+    np.testing.assert_array_equal(path[-1], goal)
+    assert all(edge_free(_maze, a, b) for a, b in zip(path, path[1:], strict=False))
+    assert max(p[1] for p in path) >= 0.8  # it went through the opening
+    again = rrt_connect(_maze, start, goal, box, seed=1)
+    assert again is not None and all(np.array_equal(a, b) for a, b in zip(path, again, strict=True))
+
+
+def test_rrt_connect_gives_up_on_a_closed_wall() -> None:
+    def wall(qs: np.ndarray) -> bool:
+        return bool((np.abs(qs[:, 0] - 0.5) < 0.1).any())
+
+    box = np.array([[0.0, 1.0], [0.0, 1.0]])
+    assert rrt_connect(wall, np.array([0.1, 0.1]), np.array([0.9, 0.1]), box, max_samples=300) is None
+
+
+def test_shortcut_keeps_only_needed_knots() -> None:
+    detour = [np.array(p, dtype=float) for p in [(0.1, 0.1), (0.2, 0.5), (0.3, 0.9), (0.7, 0.9), (0.9, 0.1)]]
+    out = shortcut(detour, _maze)
+    assert len(out) < len(detour)
+    assert all(edge_free(_maze, a, b) for a, b in zip(out, out[1:], strict=False))
+    assert shortcut([detour[0], detour[1]], _maze) == [detour[0], detour[1]]

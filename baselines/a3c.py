@@ -133,13 +133,20 @@ class SharedAdam(torch.optim.Adam):
     hands the workers; a worker builds its own SharedAdam over the shared parameters with it.
     """
 
-    def __init__(self, params: Any, shared_state: list[tuple[torch.Tensor, ...]] | None = None,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self, params: Any, shared_state: list[tuple[torch.Tensor, ...]] | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(params, foreach=False, **kwargs)
         plist = [p for g in self.param_groups for p in g["params"]]
         if shared_state is None:
-            shared_state = [(torch.zeros(()).share_memory_(), torch.zeros_like(p).share_memory_(),
-                             torch.zeros_like(p).share_memory_()) for p in plist]
+            shared_state = [
+                (
+                    torch.zeros(()).share_memory_(),
+                    torch.zeros_like(p).share_memory_(),
+                    torch.zeros_like(p).share_memory_(),
+                )
+                for p in plist
+            ]
         self.shared_state = shared_state
         for p, (step, m, v) in zip(plist, shared_state, strict=True):
             self.state[p] = {"step": step, "exp_avg": m, "exp_avg_sq": v}
@@ -148,16 +155,19 @@ class SharedAdam(torch.optim.Adam):
 def param_groups(model: SequencePolicy, actor_lr: float, critic_lr: float) -> list[dict[str, Any]]:
     """Table I's two learning rates: the value head at ``critic_lr``, everything else at ``actor_lr``."""
     critic = {id(p) for p in model.value_head.parameters()}
-    return [{"params": [p for p in model.parameters() if id(p) not in critic], "lr": actor_lr},
-            {"params": list(model.value_head.parameters()), "lr": critic_lr}]
+    return [
+        {"params": [p for p in model.parameters() if id(p) not in critic], "lr": actor_lr},
+        {"params": list(model.value_head.parameters()), "lr": critic_lr},
+    ]
 
 
 def disc_path(args: Args) -> str:
     if args.disc:
         return args.disc
     if not args.init:
-        raise SystemExit("--gail needs --disc, or an --init checkpoint with discriminator.safetensors "
-                         "beside it")
+        raise SystemExit(
+            "--gail needs --disc, or an --init checkpoint with discriminator.safetensors beside it"
+        )
     return str(Path(args.init).with_name("discriminator.safetensors"))
 
 
@@ -180,13 +190,23 @@ class Worker:
         if args.gail:
             self.reward_fn = gail_reward_fn(load_discriminator(disc_path(args)), args.gail_coef)
 
-    def gradients(self, weights: dict[str, torch.Tensor], target: SequencePolicy
-                  ) -> tuple[list[torch.Tensor | None], dict[str, Any]]:
+    def gradients(
+        self, weights: dict[str, torch.Tensor], target: SequencePolicy
+    ) -> tuple[list[torch.Tensor | None], dict[str, Any]]:
         """Sync theta' <- theta, roll out t_max steps, return d theta' (not applied) and stats."""
         a = self.args
         self.local.load_state_dict(weights)
-        ro = collect_rollout(self.local, self.env, self.obs, a.t_max, a.gamma, self.gen, value_net=target,
-                             reward_fn=self.reward_fn, tracker=self.tracker)
+        ro = collect_rollout(
+            self.local,
+            self.env,
+            self.obs,
+            a.t_max,
+            a.gamma,
+            self.gen,
+            value_net=target,
+            reward_fn=self.reward_fn,
+            tracker=self.tracker,
+        )
         self.obs = ro.last_obs
         with torch.no_grad():
             bootstrap = target(ro.last_obs).value  # R = V(s_t; theta^-) for a non-terminal s_t
@@ -202,14 +222,21 @@ class Worker:
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.local.parameters(), a.max_grad_norm)
         grads = [None if p.grad is None else p.grad.clone() for p in self.local.parameters()]
-        stats = {"rank": self.rank, "steps": a.t_max * a.envs_per_worker, "loss_pi": loss_pi.item(),
-                 "loss_v": loss_v.item(), "entropy": entropy.item(), "grad_norm": float(grad_norm),
-                 "episodes": ro.episodes}
+        stats = {
+            "rank": self.rank,
+            "steps": a.t_max * a.envs_per_worker,
+            "loss_pi": loss_pi.item(),
+            "loss_v": loss_v.item(),
+            "entropy": entropy.item(),
+            "grad_norm": float(grad_norm),
+            "episodes": ro.episodes,
+        }
         return grads, stats
 
 
-def apply_gradients(shared: SequencePolicy, opt: torch.optim.Optimizer, grads: list[torch.Tensor | None]
-                    ) -> None:
+def apply_gradients(
+    shared: SequencePolicy, opt: torch.optim.Optimizer, grads: list[torch.Tensor | None]
+) -> None:
     """The asynchronous update of theta with d theta' (Hogwild: no lock around the step)."""
     for p, g in zip(shared.parameters(), grads, strict=True):
         p.grad = g
@@ -217,8 +244,9 @@ def apply_gradients(shared: SequencePolicy, opt: torch.optim.Optimizer, grads: l
     opt.zero_grad(set_to_none=True)
 
 
-def count_steps(counter: Any, lock: Any, steps: int, interval: int, shared: SequencePolicy,
-                target: SequencePolicy) -> int:
+def count_steps(
+    counter: Any, lock: Any, steps: int, interval: int, shared: SequencePolicy, target: SequencePolicy
+) -> int:
     """T += steps; theta^- <- theta when T crosses a multiple of I_target. Returns the new T."""
     with lock:
         before = counter.value
@@ -228,9 +256,18 @@ def count_steps(counter: Any, lock: Any, steps: int, interval: int, shared: Sequ
     return after
 
 
-def worker_process(rank: int, args: Args, shared: SequencePolicy, target: SequencePolicy,
-                   shared_state: list[tuple[torch.Tensor, ...]], counter: Any, lock: Any, updates: Any,
-                   out_queue: Any, start_step: int) -> None:
+def worker_process(
+    rank: int,
+    args: Args,
+    shared: SequencePolicy,
+    target: SequencePolicy,
+    shared_state: list[tuple[torch.Tensor, ...]],
+    counter: Any,
+    lock: Any,
+    updates: Any,
+    out_queue: Any,
+    start_step: int,
+) -> None:
     """Entry point of a worker process (Alg. 1's thread)."""
     worker = Worker(args, rank, shared.config, start_step)
     opt = SharedAdam(param_groups(shared, args.actor_lr, args.critic_lr), shared_state)
@@ -251,8 +288,9 @@ class RayWorker:
         self.worker = Worker(args, rank, NetConfig(**config), start_step)
         self.target = SequencePolicy(NetConfig(**config)).eval()
 
-    def gradients(self, weights: dict[str, torch.Tensor], target_weights: dict[str, torch.Tensor] | None
-                  ) -> tuple[list[torch.Tensor | None], dict[str, Any]]:
+    def gradients(
+        self, weights: dict[str, torch.Tensor], target_weights: dict[str, torch.Tensor] | None
+    ) -> tuple[list[torch.Tensor | None], dict[str, Any]]:
         if target_weights is not None:
             self.target.load_state_dict(target_weights)
         return self.worker.gradients(weights, self.target)
@@ -262,9 +300,11 @@ def import_ray() -> Any:
     try:
         import ray
     except ImportError:
-        raise SystemExit("--ray-address needs Ray, which is not installed: pip install 'ray>=2.9' "
-                         "(or pip install -e '.[distributed]'); without it, leave --ray-address out "
-                         "to run the workers as local processes") from None
+        raise SystemExit(
+            "--ray-address needs Ray, which is not installed: pip install 'ray>=2.9' "
+            "(or pip install -e '.[distributed]'); without it, leave --ray-address out "
+            "to run the workers as local processes"
+        ) from None
     return ray
 
 
@@ -296,8 +336,10 @@ def main(args: Args) -> dict[str, Any]:
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(str(run_dir))
-        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" +
-                        "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+        writer.add_text(
+            "hyperparameters",
+            "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()),
+        )
     from tqdm import tqdm
 
     pbar = tqdm(total=args.total_steps, initial=start_step, disable=not args.progress, desc="a3c")
@@ -313,8 +355,9 @@ def main(args: Args) -> dict[str, Any]:
         if writer:
             for k, v in result.items():
                 writer.add_scalar(f"eval/{k}", v, step)
-        save_training_state(run_dir, eval_model, opt, step,
-                            {"algo": "a3c", "task": args.task, "eval": result})
+        save_training_state(
+            run_dir, eval_model, opt, step, {"algo": "a3c", "task": args.task, "eval": result}
+        )
         pbar.set_postfix(success=f"{result['success_rate']:.2f}")
         return result
 
@@ -352,10 +395,25 @@ def main(args: Args) -> dict[str, Any]:
             log(stats)
     else:
         out_queue = ctx.Queue()
-        procs = [ctx.Process(target=worker_process, daemon=True,
-                             args=(r, args, model, target, opt.shared_state, counter, lock, updates,
-                                   out_queue, start_step))
-                 for r in range(args.num_workers)]
+        procs = [
+            ctx.Process(
+                target=worker_process,
+                daemon=True,
+                args=(
+                    r,
+                    args,
+                    model,
+                    target,
+                    opt.shared_state,
+                    counter,
+                    lock,
+                    updates,
+                    out_queue,
+                    start_step,
+                ),
+            )
+            for r in range(args.num_workers)
+        ]
         for p in procs:
             p.start()
         finished = 0
@@ -378,22 +436,39 @@ def main(args: Args) -> dict[str, Any]:
     pbar.close()
     if writer:
         writer.close()
-    summary = {"algo": "a3c", "start_step": start_step, "step": int(counter.value), "final": final,
-               "history": history, "worker_updates": list(updates), "wall_s": wall,
-               "steps_per_s": steps_done / max(wall, 1e-9), "run_dir": str(run_dir)}
+    summary = {
+        "algo": "a3c",
+        "start_step": start_step,
+        "step": int(counter.value),
+        "final": final,
+        "history": history,
+        "worker_updates": list(updates),
+        "wall_s": wall,
+        "steps_per_s": steps_done / max(wall, 1e-9),
+        "run_dir": str(run_dir),
+    }
     write_json(run_dir / "summary.json", summary)
     return summary
 
 
-def run_ray(args: Args, model: SequencePolicy, target: SequencePolicy, opt: torch.optim.Optimizer,
-            counter: Any, lock: Any, updates: Any, log: Callable[[dict[str, Any]], None], start_step: int
-            ) -> None:
+def run_ray(
+    args: Args,
+    model: SequencePolicy,
+    target: SequencePolicy,
+    opt: torch.optim.Optimizer,
+    counter: Any,
+    lock: Any,
+    updates: Any,
+    log: Callable[[dict[str, Any]], None],
+    start_step: int,
+) -> None:
     """Workers as Ray actors; the driver owns theta and applies each gradient as it arrives."""
     ray = import_ray()
     ray.init(address=None if args.ray_address == "local" else args.ray_address, ignore_reinit_error=True)
     remote = ray.remote(num_cpus=1)(RayWorker)
-    workers = [remote.remote(args, r, asdict(model.config), start_step)
-               for r in range(max(args.num_workers, 1))]
+    workers = [
+        remote.remote(args, r, asdict(model.config), start_step) for r in range(max(args.num_workers, 1))
+    ]
     target_version, sent = 0, [-1] * len(workers)
 
     def submit(r: int) -> Any:

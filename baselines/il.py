@@ -117,8 +117,9 @@ def main(args: Args) -> dict[str, Any]:
     obs, disc_stats = None, []
     for r in range(args.gail_rounds):
         p_obs, p_act, obs = collect_pairs(policy, env, args.gail_rollout_steps, generator=gen, obs=obs)
-        hist = train_discriminator(disc, data, p_obs, p_act, args.disc_steps, args.disc_batch_size,
-                                   args.disc_lr, seed=args.seed + r)
+        hist = train_discriminator(
+            disc, data, p_obs, p_act, args.disc_steps, args.disc_batch_size, args.disc_lr, seed=args.seed + r
+        )
         disc_stats.append(hist[-1])
         if writer:
             writer.add_scalar("gail/disc_loss", hist[-1]["loss"], r)
@@ -126,9 +127,16 @@ def main(args: Args) -> dict[str, Any]:
     extra = {"task": args.task, "seed": args.seed, "bc_eval": bc_eval}
     save_checkpoint(policy, run_dir / "policy.safetensors", extra={"algo": "il", **extra})
     save_checkpoint(disc, run_dir / "discriminator.safetensors", extra={"algo": "gail", **extra})
-    summary = {"algo": "il", "expert_pairs": len(data), "bc_final": bc[-1], "bc_eval": bc_eval,
-               "disc_final": disc_stats[-1] if disc_stats else None, "wall_s": time.time() - t0,
-               "run_dir": str(run_dir), "args": asdict(args)}
+    summary = {
+        "algo": "il",
+        "expert_pairs": len(data),
+        "bc_final": bc[-1],
+        "bc_eval": bc_eval,
+        "disc_final": disc_stats[-1] if disc_stats else None,
+        "wall_s": time.time() - t0,
+        "run_dir": str(run_dir),
+        "args": asdict(args),
+    }
     write_json(run_dir / "summary.json", summary)
     if writer:
         writer.add_scalar("eval/success_rate", bc_eval["success_rate"], 0)

@@ -133,11 +133,13 @@ def main(args: Args) -> dict[str, Any]:
     start_step = step
     reward_fn = None
     if args.gail:
-        disc = args.disc or (str(Path(args.init).with_name("discriminator.safetensors")) if args.init
-                             else None)
+        disc = args.disc or (
+            str(Path(args.init).with_name("discriminator.safetensors")) if args.init else None
+        )
         if disc is None:
-            raise SystemExit("--gail needs --disc, or an --init checkpoint with discriminator.safetensors "
-                             "beside it")
+            raise SystemExit(
+                "--gail needs --disc, or an --init checkpoint with discriminator.safetensors beside it"
+            )
         reward_fn = gail_reward_fn(load_discriminator(disc), args.gail_coef)
     # a resumed run draws fresh episodes and samples (seeded by the step), still deterministic
     run_seed = args.seed + step
@@ -153,8 +155,10 @@ def main(args: Args) -> dict[str, Any]:
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(str(run_dir))
-        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" +
-                        "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+        writer.add_text(
+            "hyperparameters",
+            "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()),
+        )
     from tqdm import tqdm
 
     pbar = tqdm(total=args.total_steps, initial=step, disable=not args.progress, desc="ppo")
@@ -179,14 +183,16 @@ def main(args: Args) -> dict[str, Any]:
         if args.anneal_lr:
             opt.param_groups[0]["lr"] = args.learning_rate * max(1.0 - step / args.total_steps, 0.0)
         agent.eval()
-        ro = collect_rollout(agent, env, obs, args.num_steps, args.gamma, gen, reward_fn=reward_fn,
-                             tracker=tracker)
+        ro = collect_rollout(
+            agent, env, obs, args.num_steps, args.gamma, gen, reward_fn=reward_fn, tracker=tracker
+        )
         obs = ro.last_obs
         step += batch
         pbar.update(batch)
         with torch.no_grad():
-            advantages, returns = gae(ro.rewards, ro.values, ro.dones, agent(obs).value, args.gamma,
-                                      args.gae_lambda)
+            advantages, returns = gae(
+                ro.rewards, ro.values, ro.dones, agent(obs).value, args.gamma, args.gae_lambda
+            )
         b_actions, b_logp = ro.actions.flatten(), ro.log_probs.flatten()
         b_adv, b_ret, b_val = advantages.flatten(), returns.flatten(), ro.values.flatten()
         agent.train()
@@ -194,7 +200,7 @@ def main(args: Args) -> dict[str, Any]:
         for _ in range(args.update_epochs):
             order = torch.randperm(batch, generator=gen)
             for start in range(0, batch, mb_size):
-                idx = order[start:start + mb_size]
+                idx = order[start : start + mb_size]
                 out = agent(take_obs(ro.obs, idx))
                 logp = SequencePolicy.log_prob(out, b_actions[idx])
                 logratio = logp - b_logp[idx]
@@ -205,8 +211,9 @@ def main(args: Args) -> dict[str, Any]:
                 mb_adv = b_adv[idx]
                 if args.norm_adv and len(idx) > 1:
                     mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
-                pg_loss = torch.max(-mb_adv * ratio,
-                                    -mb_adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                pg_loss = torch.max(
+                    -mb_adv * ratio, -mb_adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)
+                ).mean()
                 v_loss = 0.5 * (out.value - b_ret[idx]).pow(2).mean()
                 entropy = SequencePolicy.entropy(out).mean()
                 loss = pg_loss - args.ent_coef * entropy + args.vf_coef * v_loss
@@ -219,12 +226,16 @@ def main(args: Args) -> dict[str, Any]:
         if writer:
             var_y = b_ret.var()
             explained = float("nan") if var_y == 0 else float(1 - (b_ret - b_val).var() / var_y)
-            for k, v in {"losses/policy_loss": pg_loss.item(), "losses/value_loss": v_loss.item(),
-                         "losses/entropy": entropy.item(), "losses/approx_kl": approx_kl.item(),
-                         "losses/clipfrac": sum(clipfracs) / len(clipfracs),
-                         "losses/explained_variance": explained,
-                         "charts/learning_rate": opt.param_groups[0]["lr"],
-                         "charts/SPS": (step - start_step) / max(time.time() - t0, 1e-9)}.items():
+            for k, v in {
+                "losses/policy_loss": pg_loss.item(),
+                "losses/value_loss": v_loss.item(),
+                "losses/entropy": entropy.item(),
+                "losses/approx_kl": approx_kl.item(),
+                "losses/clipfrac": sum(clipfracs) / len(clipfracs),
+                "losses/explained_variance": explained,
+                "charts/learning_rate": opt.param_groups[0]["lr"],
+                "charts/SPS": (step - start_step) / max(time.time() - t0, 1e-9),
+            }.items():
                 writer.add_scalar(k, v, step)
             for ep in ro.episodes:
                 writer.add_scalar("charts/episodic_return", ep["return"], step)
@@ -239,8 +250,16 @@ def main(args: Args) -> dict[str, Any]:
     pbar.close()
     if writer:
         writer.close()
-    summary = {"algo": "ppo", "start_step": start_step, "step": step, "final": final, "history": history,
-               "wall_s": wall, "steps_per_s": (step - start_step) / max(wall, 1e-9), "run_dir": str(run_dir)}
+    summary = {
+        "algo": "ppo",
+        "start_step": start_step,
+        "step": step,
+        "final": final,
+        "history": history,
+        "wall_s": wall,
+        "steps_per_s": (step - start_step) / max(wall, 1e-9),
+        "run_dir": str(run_dir),
+    }
     write_json(run_dir / "summary.json", summary)
     return summary
 

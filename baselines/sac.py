@@ -183,8 +183,12 @@ def columns(out: PolicyOutput, legal_only: bool = True) -> Columns:
     else:
         idx = torch.arange(flat.shape[1], device=flat.device).expand(b, -1)
     rows = torch.arange(b, device=flat.device)[:, None]
-    return Columns(idx, flat.gather(1, idx), out.type_match.flatten(1).gather(1, idx).long(),
-                   out.req[rows, (idx // FACES) % n, idx % FACES])
+    return Columns(
+        idx,
+        flat.gather(1, idx),
+        out.type_match.flatten(1).gather(1, idx).long(),
+        out.req[rows, (idx // FACES) % n, idx % FACES],
+    )
 
 
 def q_table(out: PolicyOutput, cols: Columns) -> torch.Tensor:
@@ -218,8 +222,9 @@ def soft_update(target: torch.nn.Module, online: torch.nn.Module, tau: float) ->
 class SAC:
     """Actor, twin critics, target critics, alpha and their optimisers; one :meth:`update` per batch."""
 
-    def __init__(self, args: Args, actor: SequencePolicy, critics: tuple[SequencePolicy, SequencePolicy]
-                 | None = None) -> None:
+    def __init__(
+        self, args: Args, actor: SequencePolicy, critics: tuple[SequencePolicy, SequencePolicy] | None = None
+    ) -> None:
         self.args = args
         self.actor = actor.train()
         self.q1, self.q2 = critics or tuple(SequencePolicy(actor.config).train() for _ in range(2))
@@ -246,14 +251,16 @@ class SAC:
         v = expected_q(pi, q_min, cols) + self.alpha * SequencePolicy.entropy(pi)
         return rewards + self.args.gamma * (1.0 - terminated) * v
 
-    def critic_losses(self, obs: ObsBatch, actions: torch.Tensor, y: torch.Tensor
-                      ) -> tuple[torch.Tensor, PolicyOutput, PolicyOutput]:
+    def critic_losses(
+        self, obs: ObsBatch, actions: torch.Tensor, y: torch.Tensor
+    ) -> tuple[torch.Tensor, PolicyOutput, PolicyOutput]:
         o1, o2 = self.q1(obs), self.q2(obs)
         loss = 0.5 * sum((q_of_actions(o, actions) - y).pow(2).mean() for o in (o1, o2))
         return loss, o1, o2
 
-    def update(self, batch: tuple[ObsBatch, torch.Tensor, torch.Tensor, ObsBatch, torch.Tensor]
-               ) -> dict[str, float]:
+    def update(
+        self, batch: tuple[ObsBatch, torch.Tensor, torch.Tensor, ObsBatch, torch.Tensor]
+    ) -> dict[str, float]:
         obs, actions, rewards, next_obs, terminated = batch
         a = self.args
         # critics
@@ -287,9 +294,14 @@ class SAC:
             self.alpha_opt.step()
         soft_update(self.q1_target, self.q1, a.tau)
         soft_update(self.q2_target, self.q2, a.tau)
-        return {"losses/qf_loss": q_loss.item(), "losses/actor_loss": actor_loss.item(),
-                "losses/alpha_loss": alpha_loss.item(), "losses/entropy": entropy.mean().item(),
-                "losses/q_mean": q_of_actions(o1, actions).mean().item(), "charts/alpha": self.alpha}
+        return {
+            "losses/qf_loss": q_loss.item(),
+            "losses/actor_loss": actor_loss.item(),
+            "losses/alpha_loss": alpha_loss.item(),
+            "losses/entropy": entropy.mean().item(),
+            "losses/q_mean": q_of_actions(o1, actions).mean().item(),
+            "charts/alpha": self.alpha,
+        }
 
     # -- checkpoints -------------------------------------------------------------------------
     def save(self, run_dir: Path, step: int, extra: dict[str, Any]) -> None:
@@ -298,8 +310,10 @@ class SAC:
         save_training_state(run_dir, self.q2, self.q2_opt, step, name="critic2")
         save_checkpoint(self.q1_target, run_dir / "critic1_target.safetensors", extra={"step": step})
         save_checkpoint(self.q2_target, run_dir / "critic2_target.safetensors", extra={"step": step})
-        alpha = {"log_alpha": self.log_alpha.detach().clone()[None],
-                 **{f"opt.{k}": v for k, v in optimizer_tensors(self.alpha_opt).items()}}
+        alpha = {
+            "log_alpha": self.log_alpha.detach().clone()[None],
+            **{f"opt.{k}": v for k, v in optimizer_tensors(self.alpha_opt).items()},
+        }
         write_bytes_atomic(run_dir / "alpha.safetensors", st_save(alpha, metadata={"step": str(step)}))
         save_training_state(run_dir, self.actor, self.actor_opt, step, extra)
 
@@ -355,8 +369,10 @@ def main(args: Args) -> dict[str, Any]:
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(str(run_dir))
-        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" +
-                        "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+        writer.add_text(
+            "hyperparameters",
+            "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()),
+        )
     from tqdm import tqdm
 
     pbar = tqdm(total=args.total_steps, initial=step, disable=not args.progress, desc="sac")
@@ -414,9 +430,19 @@ def main(args: Args) -> dict[str, Any]:
     pbar.close()
     if writer:
         writer.close()
-    summary = {"algo": "sac", "start_step": start_step, "step": step, "updates": updates, "final": final,
-               "history": history, "alpha": sac.alpha, "last_losses": stats, "wall_s": wall,
-               "steps_per_s": (step - start_step) / max(wall, 1e-9), "run_dir": str(run_dir)}
+    summary = {
+        "algo": "sac",
+        "start_step": start_step,
+        "step": step,
+        "updates": updates,
+        "final": final,
+        "history": history,
+        "alpha": sac.alpha,
+        "last_losses": stats,
+        "wall_s": wall,
+        "steps_per_s": (step - start_step) / max(wall, 1e-9),
+        "run_dir": str(run_dir),
+    }
     write_json(run_dir / "summary.json", summary)
     return summary
 

@@ -17,7 +17,7 @@ The carries are always simulated; the walks are simulated with the default
   ``SpacecraftWalkStep-v1`` episode rooted at the foot that stands, PD-tracking the swing; a foot
   that ends more than 2 mm / 0.5 deg off its foothold stops the run. Then the role swap: the next
   episode is rooted at the foot that just docked (the same URDF: walker5 is symmetric), at the joint
-  vector :func:`~maniskill_recon.sim .walking.reroot` gives. A last swing brings the free foot to
+  vector :func:`~maniskill_recon.sim.walking.reroot` gives. A last swing brings the free foot to
   the carry's start pose. Each episode starts from the planned joint vector; the previous episode
   ended within the foot error the report gives (``max_foot_error_mm``) of it.
 

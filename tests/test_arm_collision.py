@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk_batch
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD, MODULE_EDGE_M, fk_batch, ik
 from maniskill_recon.kinematics.constants import HUB_LENGTH_M, LINK_RADIUS_M
 from maniskill_recon.motion import joint_positions, self_clearance, self_collides
 from maniskill_recon.motion.joint_planner import edge_free, rrt_connect, shortcut
@@ -121,3 +121,56 @@ def test_shortcut_keeps_only_needed_knots() -> None:
     assert len(out) < len(detour)
     assert all(edge_free(_maze, a, b) for a, b in zip(out, out[1:], strict=False))
     assert shortcut([detour[0], detour[1]], _maze) == [detour[0], detour[1]]
+
+
+def test_a_folded_start_lifts_only_as_far_as_is_free_and_still_swings_clear() -> None:
+    from maniskill_recon.sim.walking import ArmModel, free_lift, lift, plan_swing
+
+    # foot_b docked with the arm folded (j3 near its limit): lifting it straight by a module edge
+    # would fold link4 through link1, so the direct swings all collide with the arm itself
+    q0 = np.array([-np.pi / 2, 1.023, 2.666, -2.118, -3.14])
+    q1 = np.array([-np.pi / 4, 0.0, 1.231, 1.911, 2.356])
+    root, none = np.eye(4), np.zeros((0, 3))
+    assert self_collides(lift(q0)).any()
+    model = ArmModel.for_swing(root, none, [q0, q1])
+    h = free_lift(q0, model.collides)
+    assert h is not None and 0.0 < h < MODULE_EDGE_M
+    hits, q_end, swing = plan_swing(root, q0, [(0, q1)], none, land=False)
+    assert hits == 0
+    np.testing.assert_allclose(swing.samples[0], q0, atol=1e-9)
+    np.testing.assert_allclose(swing.samples[-1], q1, atol=1e-9)
+    assert (model.clearance(swing.samples[1:-1]) >= 0.0).all()
+
+
+def test_the_cube_foot_b_stands_on_is_left_out_of_its_check_even_a_hair_off() -> None:
+    from maniskill_recon.motion import face_frame
+    from maniskill_recon.sim.walking import ArmModel
+
+    cubes = np.array([[0.0, 0.0, 0.0], [MODULE_EDGE_M, 0.0, 0.0], [5.0, 5.0, 5.0]])
+    root = face_frame((0, 0, 0), 4)  # foot_a on top of cube 0
+    step = np.linalg.inv(root) @ face_frame((1, 0, 0), 4)  # foot_b on top of cube 1
+    q = ik(step)[1] + 1e-4  # the arched branch, as measured in physics: not exactly on the face
+    model = ArmModel.for_swing(root, cubes, [q])
+    np.testing.assert_array_equal(model.foot_cubes, cubes[[0, 2]])
+    assert model.clearance(q[None])[0] > 0.0  # the plate on its own face is no collision
+
+
+def test_walk_refuses_a_step_whose_every_swing_touches(monkeypatch: pytest.MonkeyPatch) -> None:
+    from maniskill_recon.assets import default_task
+    from maniskill_recon.motion import SurfaceMap
+    from maniskill_recon.sim import walking
+
+    config = default_task().initial
+    smap = SurfaceMap.build(config)
+    a = min(smap.graph)
+    b = min(smap.graph[a])
+    root = smap.foothold(a, 0)
+    q = next(x for x in ik(np.linalg.inv(root) @ smap.foothold(b, 0)))
+    c = next(n for n in sorted(smap.graph[b]) if n != a)
+
+    def touching(root, q0, ends, cubes, land):  # noqa: ANN001, ANN202
+        return 3, ends[0][1], walking.make_swing(q0, ends[0][1], land=land)
+
+    monkeypatch.setattr(walking, "plan_swing", touching)
+    with pytest.raises(walking.WalkError, match=f"no collision-free step from surface node {b}"):
+        walking.walk(config, smap, [b, c], q, smap.foothold(b, 0))

@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     se = sub.add_parser("execute", help="play a plan in SAPIEN (walk, grasp, carry, dock each move)")
     se.add_argument("task", help="recon-task/1 file")
     se.add_argument("plan", help="recon-plan/1 file")
-    se.add_argument("--video", help="write an mp4 of the carries here")
+    se.add_argument("--video", help="write an mp4 of what is simulated (carries and walks) here")
     se.add_argument("--report", help="write the execution report JSON here (atomically)")
     se.add_argument(
         "--walking",

@@ -208,6 +208,13 @@ def dumps(data: object) -> str:
     return json.dumps(data, indent=1) + "\n"
 
 
+def _new_file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` gives a new file: 0o666 less the process umask."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
     """Write via a temporary file in the same folder, fsync and rename: no half-written file is left."""
     p = Path(path)
@@ -218,6 +225,7 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, _new_file_mode())  # mkstemp makes the file private; keep what open() would give
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

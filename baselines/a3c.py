@@ -52,6 +52,7 @@ from maniskill_recon.policies.rollout import (
     set_torch_threads,
     write_json,
 )
+from maniskill_recon.policies.run_args import GailRLArgs, tensorboard_writer
 
 
 def available_cpus() -> int:
@@ -60,33 +61,14 @@ def available_cpus() -> int:
 
 
 @dataclass
-class Args:
+class Args(GailRLArgs):
     exp_name: str = "a3c"
-    """name of the run: logs and checkpoints go to ``runs/{exp_name}`` unless ``--run-dir`` is given"""
-    run_dir: str | None = None
-    """folder for TensorBoard logs, checkpoints and ``summary.json``"""
-    seed: int = 1
-    """seed of the network initialisation, the envs and the action sampling"""
-    torch_threads: int = 1
-    """intra-op threads per process (0 = torch default); 1 is fastest for these small tensors"""
-    task: str = "default16"
-    """bundled task name (or task file / folder) whose target the episodes reach"""
-    scramble_min: int = 1
-    """fewest random moves of a scrambled start (with ``scramble_max > 0``)"""
-    scramble_max: int = 8
-    """most random moves of a scrambled start; 0 = start from the task's own initial configuration"""
-    max_episode_steps: int | None = None
-    """episode step limit (default 4 N)"""
-    total_steps: int = 2_000_000
-    """global env-step budget T_max (over all workers and envs)"""
     num_workers: int = available_cpus()
     """asynchronous workers (the paper: 32 threads); 0 = one worker inside the main process"""
     envs_per_worker: int = 8
     """batched envs stepped together by each worker"""
     t_max: int = 24
     """rollout length per update (Table I, 'footsteps')"""
-    gamma: float = 0.99
-    """discount factor"""
     actor_lr: float = 1e-5
     """learning rate of all non-value parameters (Table I)"""
     critic_lr: float = 2e-5
@@ -99,30 +81,10 @@ class Args:
     """gradient clipping of each worker's update"""
     target_interval: int = 4800
     """I_target: copy theta -> theta^- every this many global env steps"""
-    init: str | None = None
-    """IL policy checkpoint to start from (``baselines/il.py`` writes ``policy.safetensors``)"""
-    gail: bool = False
-    """add the GAIL reward -log(1 - D(s, a)) of the IL discriminator to the env reward"""
-    disc: str | None = None
-    """discriminator checkpoint for ``--gail`` (default: ``discriminator.safetensors`` beside ``--init``)"""
-    gail_coef: float = 0.1
-    """weight of the GAIL reward"""
-    dim: int = 32
-    """network width (ignored with ``--init``/``--resume``: the checkpoint's config is used)"""
-    eval_interval: int = 100_000
-    """evaluate greedily and checkpoint every this many global env steps"""
-    eval_episodes: int = 64
-    """greedy evaluation episodes (fixed seed, same tasks every time)"""
-    resume: bool = False
-    """continue from ``run_dir``'s checkpoint (weights, optimiser state, step counter)"""
     ray_address: str | None = None
     """run workers as Ray actors on this cluster ('local' starts one here); needs Ray installed"""
     start_method: str = "spawn"
     """torch.multiprocessing start method of the worker processes"""
-    progress: bool = True
-    """show a progress bar"""
-    track: bool = True
-    """write TensorBoard logs"""
 
 
 # -- optimiser with shared state ----------------------------------------------------------------
@@ -331,15 +293,7 @@ def main(args: Args) -> dict[str, Any]:
     nproc = max(args.num_workers, 1)
     updates = ctx.Array("q", nproc, lock=False)
 
-    writer = None
-    if args.track:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(run_dir))
-        writer.add_text(
-            "hyperparameters",
-            "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()),
-        )
+    writer = tensorboard_writer(args, run_dir)
     from tqdm import tqdm
 
     pbar = tqdm(total=args.total_steps, initial=start_step, disable=not args.progress, desc="a3c")

@@ -38,32 +38,18 @@ from maniskill_recon.policies.rollout import (
     set_torch_threads,
     write_json,
 )
+from maniskill_recon.policies.run_args import RunArgs, tensorboard_writer
 
 
 @dataclass
-class Args:
+class Args(RunArgs):
     exp_name: str = "il"
-    """name of the run: output goes to ``runs/{exp_name}`` unless ``--run-dir`` is given"""
-    run_dir: str | None = None
-    """output folder (checkpoints, TensorBoard logs, summary.json)"""
-    seed: int = 1
-    """seed of the expert walks, the networks and the policy rollouts"""
-    torch_threads: int = 1
-    """intra-op threads (0 = torch default); 1 is fastest for these small tensors"""
-    task: str = "default16"
-    """bundled task name whose target the expert walks start from"""
-    scramble_min: int = 1
-    """fewest scramble moves of the evaluation / GAIL rollout episodes"""
-    scramble_max: int = 8
-    """most scramble moves of the evaluation / GAIL rollout episodes (0 = the task's own start)"""
     num_walks: int = 2000
     """reversed random walks of expert data"""
     walk_min: int = 1
     """shortest expert walk (step size f)"""
     walk_max: int = 8
     """longest expert walk (step size f)"""
-    dim: int = 32
-    """network width"""
     bc_steps: int = 2000
     """behaviour-cloning Adam steps"""
     bc_batch_size: int = 128
@@ -82,21 +68,13 @@ class Args:
     """discriminator minibatch (Table I: 64)"""
     disc_lr: float = 1e-3
     """discriminator learning rate"""
-    eval_episodes: int = 64
-    """greedy evaluation episodes after BC"""
-    track: bool = True
-    """write TensorBoard logs"""
 
 
 def main(args: Args) -> dict[str, Any]:
     set_torch_threads(args.torch_threads)
     seed_everything(args.seed)
     run_dir = Path(args.run_dir or Path("runs") / args.exp_name)
-    writer = None
-    if args.track:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(run_dir))
+    writer = tensorboard_writer(args, run_dir)
     t0 = time.time()
     source = make_source(args.task, args.scramble_min, args.scramble_max)
     base = source.base if isinstance(source, ScrambleSource) else source.tasks[0]  # type: ignore[attr-defined]

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,28 +47,12 @@ from maniskill_recon.policies.rollout import (
     set_torch_threads,
     write_json,
 )
+from maniskill_recon.policies.run_args import GailRLArgs, tensorboard_writer
 
 
 @dataclass
-class Args:
+class Args(GailRLArgs):
     exp_name: str = "ppo"
-    """name of the run: logs and checkpoints go to ``runs/{exp_name}`` unless ``--run-dir`` is given"""
-    run_dir: str | None = None
-    """folder for TensorBoard logs, checkpoints and ``summary.json``"""
-    seed: int = 1
-    """seed of the network initialisation, the envs, the sampling and the minibatches"""
-    torch_threads: int = 1
-    """intra-op threads (0 = torch default); 1 is fastest for these small tensors"""
-    task: str = "default16"
-    """bundled task name (or task file / folder) whose target the episodes reach"""
-    scramble_min: int = 1
-    """fewest random moves of a scrambled start (with ``scramble_max > 0``)"""
-    scramble_max: int = 8
-    """most random moves of a scrambled start; 0 = start from the task's own initial configuration"""
-    max_episode_steps: int | None = None
-    """episode step limit (default 4 N)"""
-    total_steps: int = 2_000_000
-    """env-step budget"""
     num_envs: int = 32
     """batched envs"""
     num_steps: int = 24
@@ -77,8 +61,6 @@ class Args:
     """Adam learning rate"""
     anneal_lr: bool = True
     """anneal the learning rate linearly to 0 over ``total_steps``"""
-    gamma: float = 0.99
-    """discount factor"""
     gae_lambda: float = 0.95
     """GAE lambda"""
     num_minibatches: int = 4
@@ -97,26 +79,6 @@ class Args:
     """gradient clipping"""
     target_kl: float | None = None
     """stop an update's epochs early above this approximate KL"""
-    init: str | None = None
-    """IL policy checkpoint to start from (``baselines/il.py`` writes ``policy.safetensors``)"""
-    gail: bool = False
-    """add the GAIL reward -log(1 - D(s, a)) of the IL discriminator to the env reward"""
-    disc: str | None = None
-    """discriminator checkpoint for ``--gail`` (default: ``discriminator.safetensors`` beside ``--init``)"""
-    gail_coef: float = 0.1
-    """weight of the GAIL reward"""
-    dim: int = 32
-    """network width (ignored with ``--init``/``--resume``: the checkpoint's config is used)"""
-    eval_interval: int = 100_000
-    """evaluate greedily and checkpoint every this many env steps"""
-    eval_episodes: int = 64
-    """greedy evaluation episodes (fixed seed, same tasks every time)"""
-    resume: bool = False
-    """continue from ``run_dir``'s checkpoint (weights, optimiser state, step counter)"""
-    progress: bool = True
-    """show a progress bar"""
-    track: bool = True
-    """write TensorBoard logs"""
 
 
 def main(args: Args) -> dict[str, Any]:
@@ -150,15 +112,7 @@ def main(args: Args) -> dict[str, Any]:
     batch = args.num_envs * args.num_steps
     mb_size = batch // args.num_minibatches
 
-    writer = None
-    if args.track:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(run_dir))
-        writer.add_text(
-            "hyperparameters",
-            "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()),
-        )
+    writer = tensorboard_writer(args, run_dir)
     from tqdm import tqdm
 
     pbar = tqdm(total=args.total_steps, initial=step, disable=not args.progress, desc="ppo")

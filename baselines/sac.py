@@ -42,7 +42,7 @@ import copy
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -72,36 +72,18 @@ from maniskill_recon.policies.rollout import (
     set_torch_threads,
     write_json,
 )
+from maniskill_recon.policies.run_args import RLArgs, tensorboard_writer
 
 
 @dataclass
-class Args:
+class Args(RLArgs):
     exp_name: str = "sac"
-    """name of the run: logs and checkpoints go to ``runs/{exp_name}`` unless ``--run-dir`` is given"""
-    run_dir: str | None = None
-    """folder for TensorBoard logs, checkpoints and ``summary.json``"""
-    seed: int = 1
-    """seed of the network initialisation, the envs, the sampling and the replay batches"""
-    torch_threads: int = 1
-    """intra-op threads (0 = torch default); 1 is fastest for these small tensors"""
-    task: str = "default16"
-    """bundled task name (or task file / folder) whose target the episodes reach"""
-    scramble_min: int = 1
-    """fewest random moves of a scrambled start (with ``scramble_max > 0``)"""
-    scramble_max: int = 8
-    """most random moves of a scrambled start; 0 = start from the task's own initial configuration"""
-    max_episode_steps: int | None = None
-    """episode step limit (default 4 N)"""
-    total_steps: int = 2_000_000
-    """env-step budget (transitions, over all batched envs)"""
     num_envs: int = 4
     """batched envs; every batched step adds ``num_envs`` transitions"""
     buffer_size: int = 480_000
     """replay capacity in transitions (Table I: 4.8e5)"""
     batch_size: int = 64
     """replay minibatch (Table I: 64)"""
-    gamma: float = 0.99
-    """discount factor (Table I)"""
     tau: float = 1e-3
     """soft target update coefficient (Table I)"""
     actor_lr: float = 1e-5
@@ -122,24 +104,10 @@ class Args:
     """gradient updates (critics, actor, alpha, soft target update) per batched env step"""
     max_grad_norm: float = 10.0
     """gradient clipping of actor and critics"""
-    init: str | None = None
-    """IL policy checkpoint to start the actor from (``baselines/il.py`` writes ``policy.safetensors``)"""
-    dim: int = 32
-    """network width (ignored with ``--init``/``--resume``: the checkpoint's config is used)"""
-    eval_interval: int = 100_000
-    """evaluate greedily and checkpoint every this many env steps"""
-    eval_episodes: int = 64
-    """greedy evaluation episodes (fixed seed, same tasks every time)"""
     save_buffer: bool = False
     """also checkpoint the replay buffer (up to ~0.5 GB at 4.8e5 transitions of 16 modules)"""
-    resume: bool = False
-    """continue from ``run_dir``'s checkpoints (networks, optimisers, alpha, step)"""
     log_interval: int = 1_000
     """write training scalars every this many env steps"""
-    progress: bool = True
-    """show a progress bar"""
-    track: bool = True
-    """write TensorBoard logs"""
 
 
 # -- Q-values of the factorised action space -----------------------------------------------------
@@ -364,15 +332,7 @@ def main(args: Args) -> dict[str, Any]:
     gen = torch.Generator().manual_seed(run_seed)
     tracker = EpisodeTracker(args.num_envs)
 
-    writer = None
-    if args.track:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(run_dir))
-        writer.add_text(
-            "hyperparameters",
-            "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()),
-        )
+    writer = tensorboard_writer(args, run_dir)
     from tqdm import tqdm
 
     pbar = tqdm(total=args.total_steps, initial=step, disable=not args.progress, desc="sac")

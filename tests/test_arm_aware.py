@@ -108,3 +108,36 @@ def test_bench_execution_quick_writes_nothing(tmp_path: Path, capsys: pytest.Cap
     assert list(tmp_path.iterdir()) == []
     out = capsys.readouterr().out
     assert "arm_aware" in out and "success True" in out
+
+
+def test_a_dead_end_right_after_the_repair_steps_back_into_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    from maniskill_recon.planners import arm_aware as aa
+    from maniskill_recon.planners.relay import RepairResult
+
+    task = bundled_task("example-L4")
+
+    def short_repair(task: Task, plan: Plan, deadline: Deadline) -> RepairResult:
+        full = repair(task, plan, deadline)
+        keep, config = full.carries[:2], task.initial
+        for c in keep:
+            config = config.apply(c.move)
+        return RepairResult(keep, config, keep[-1].details["base_node"])
+
+    real_pick, calls = aa._pick, []
+
+    def pick(problem, s, *args):  # noqa: ANN001, ANN202
+        calls.append(s.key)
+        return None if len(calls) == 1 else real_pick(problem, s, *args)  # the repaired state: a dead end
+
+    monkeypatch.setattr(aa, "repair", short_repair)
+    monkeypatch.setattr(aa, "_pick", pick)
+    res = check_arm_aware(task, time_limit=60.0)
+    assert res.info["backtracks"] >= 1 and res.info["repaired_carries"] == 2
+    dead = calls[0]
+    states, c = [], task.initial
+    for m in res.plan.moves:
+        c = c.apply(m)
+        states.append((c.cells, c.orientations))
+    first = task.initial.apply(short_repair(task, plan(task, "best").plan, Deadline(30.0)).carries[0].move)
+    assert states[0] == (first.cells, first.orientations)  # the first repaired carry is kept
+    assert len(calls) > 1 and dead not in calls[1:]  # the dead state is never entered again

@@ -18,7 +18,7 @@ base face at all) is cached for every base. Visited states are never re-entered.
 First the ``best`` lattice plan is repaired (:mod:`.relay`): replayed with base tracking, each move
 done directly, with another free orientation, or through a relay carry, a move none of these serve
 postponed; for a small task that is often the whole plan. The greedy search below starts where the
-repair stopped.
+repair stopped; at a dead end it steps back, into the repaired carries too.
 
 Cost reported in ``info``: ``carries`` (moves) and ``walking_steps``. When the target is not reached
 within the time limit (or every candidate was refused), ``plan`` is None and ``info`` says how far
@@ -254,13 +254,21 @@ def arm_aware(task: Task, time_limit: float | None = None, seed: int = 0) -> Pla
         rep = repair(task, ref.plan, Deadline(REPAIR_SHARE * (deadline.remaining() or 0.0)))
         carries, config, base = rep.carries, rep.config, rep.base
         relays, reoriented, repair_checks = rep.relays, rep.reoriented, rep.checks
-    problem = SearchProblem(Task(task.name, config, task.target))
+    # the search runs from the task's start with the repaired carries as its first steps, so that a
+    # dead end can step back into them
+    problem = SearchProblem(task)
     s = problem.initial
     feas, check = _Feasibility(), RelayChecker()
     done: list[tuple[Step, dict]] = []
+    trail = [(s, None)]  # states along ``done`` (and the base the arm stood on there)
+    for c in carries:
+        step = _step_of(problem, s, c.move)
+        done.append((step, c.details))
+        s = problem.apply(s, step)
+        trail.append((s, c.details["base_node"]))
+    assert problem.configuration(s) == config and trail[-1][1] == base
     expanded, stopped, backtracks = 0, None, 0
-    trail = [(s, base)]  # states along ``done`` (and the base the arm stood on there)
-    seen = {s.key}
+    seen = {t.key for t, _ in trail}
     while not problem.is_goal(s):
         if deadline.expired():
             stopped = "time limit"
@@ -285,8 +293,8 @@ def arm_aware(task: Task, time_limit: float | None = None, seed: int = 0) -> Pla
             s, base = problem.apply(s, step), det["base_node"]
             trail.append((s, base))
             seen.add(s.key)
-    moves = [c.move for c in carries] + problem.to_plan([st for st, _ in done]).moves
-    walks = [c.details["walk_steps"] for c in carries] + [det["walk_steps"] for _, det in done]
+    moves = problem.to_plan([st for st, _ in done]).moves
+    walks = [det["walk_steps"] for _, det in done]
     info: dict[str, Any] = dict(
         carries=len(moves),
         walking_steps=sum(walks),

@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     sb.add_argument("--tasks-per-suite", type=int, default=10, help="tasks in each suite")
     sb.add_argument("--quick", action="store_true", help="tiny run (for smoke tests); writes nothing")
     sb.add_argument("--seed", type=int, default=0)
+    sx = sb.add_argument_group("execution")
+    sx.add_argument(
+        "--exec-tasks", default="default16", help="bundled tasks to plan and execute (comma-separated)"
+    )
     sl = sb.add_argument_group("learning")
     sl.add_argument("--algos", default="a3c,ppo,sac", help="RL algorithms (each from scratch and from IL)")
     sl.add_argument("--seeds", default="1,2,3", help="training seeds (comma-separated)")

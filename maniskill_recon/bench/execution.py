@@ -1,6 +1,8 @@
 """``recon bench execution``: lattice plan vs arm-aware plan, and the arm-aware plan played in SAPIEN.
 
-1. The default task is planned with ``best`` (lattice moves only) and with ``arm_aware`` (only moves
+Per task of ``--exec-tasks`` (bundled task names; default ``default16``):
+
+1. The task is planned with ``best`` (lattice moves only) and with ``arm_aware`` (only moves
    walker5 can carry out from a base face it can walk to). For both: moves, LB, the plan's
    executable moves (:func:`~maniskill_recon.motion.feasibility.count_executable`, base tracked),
    walking steps and planning time.
@@ -10,7 +12,8 @@
    error, contacts with the structure, module pose errors; overall success, final pose errors and
    the sim-time / wall-time ratio.
 
-Writes ``<out>/execution.{md,csv,json}``. ``--quick``: the 3-move example-L4 task, writes nothing.
+Writes ``<out>/execution.{md,csv,json}`` (one table, a ``task`` column). ``--quick``: the 3-move
+example-L4 task, writes nothing.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import tempfile
 from collections.abc import Sequence
 from typing import Any
 
-from maniskill_recon.assets import bundled_task, default_task
+from maniskill_recon.assets import bundled_task
 from maniskill_recon.bench.provenance import provenance, write_tables
 from maniskill_recon.model.checker import check_plan
 from maniskill_recon.model.files import plan_to_dict
@@ -32,6 +35,7 @@ from maniskill_recon.planners import plan
 
 PLANNERS = ("best", "arm_aware")
 COLUMNS = [
+    "task",
     "row",
     "planner",
     "moves",
@@ -137,19 +141,19 @@ def _exec_rows(report: dict[str, Any], per_move: bool = True) -> list[dict[str, 
     return rows
 
 
-def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))  # SAPIEN wants one
+def _bench_task(args: argparse.Namespace, task: Task) -> tuple[list[dict[str, Any]], dict, dict]:
+    """The rows, execution reports and plans of one task."""
     from maniskill_recon.sim.execute import execute_plan  # lazy: loads SAPIEN
 
-    task = bundled_task("example-L4") if args.quick else default_task()
     rows, plans = [], {}
     for name in PLANNERS:
         row, p = _plan_row(task, name, args.time_limit, args.seed)
         rows.append(row)
         plans[name] = p
         print(
-            f"{name:9s} moves {row['moves']} (LB {row['lb']})  reaches target {row['reaches_target']}  "
-            f"executable {row['executable']}  walking {row['walking_steps']}  {row['plan_wall_s']:.1f} s"
+            f"{task.name} {name:9s} moves {row['moves']} (LB {row['lb']})  reaches target "
+            f"{row['reaches_target']}  executable {row['executable']}  walking {row['walking_steps']}  "
+            f"{row['plan_wall_s']:.1f} s"
         )
     reports: dict[str, dict[str, Any]] = {}
     if plans["arm_aware"] is not None and plans["arm_aware"].moves:
@@ -158,26 +162,44 @@ def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
             rows += _exec_rows(report, per_move=walking == "physical")
             t = report["totals"]
             print(
-                f"{walking} walking: executed {report['moves_done']}/{report['moves_total']} moves: "
-                f"success {report['success']}  walking {t['walking_steps']}  sim {t['sim_time_s']:.1f} s  "
-                f"wall {t['wall_time_s']:.1f} s  sim/wall {t['sim_to_wall']:.3f}"
+                f"{task.name} {walking} walking: executed {report['moves_done']}/{report['moves_total']} "
+                f"moves: success {report['success']}  walking {t['walking_steps']}  sim "
+                f"{t['sim_time_s']:.1f} s  wall {t['wall_time_s']:.1f} s  sim/wall {t['sim_to_wall']:.3f}"
                 + (f"  ({report['reason']})" if report["reason"] else "")
             )
+    for row in rows:
+        row["task"] = task.name
+    return rows, reports, plans
+
+
+def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))  # SAPIEN wants one
+    names = ["example-L4"] if args.quick else [n for n in args.exec_tasks.split(",") if n]
+    tasks = [bundled_task(n) for n in names]  # an unknown name fails here, before any work
+    rows: list[dict[str, Any]] = []
+    reports: dict[str, dict] = {}
+    plans: dict[str, dict] = {}
+    for task in tasks:
+        task_rows, reports[task.name], plans[task.name] = _bench_task(args, task)
+        rows += task_rows
     if args.quick:
         return 0
     notes = (
-        f"Task {task.name}. 'plan' rows: the lattice plan of each planner (time limit {args.time_limit} s); "
+        f"Tasks {', '.join(names)}. 'plan' rows: the lattice plan of each planner "
+        f"(time limit {args.time_limit} s); "
         "executable / walking_steps: count_executable replay with the arm's base tracked (a partial "
         "arm_aware plan is counted when it stopped early; reaches_target is then false). 'move' rows: "
         "the arm_aware plan executed in SAPIEN with every carry and walking swing simulated "
-        "(pd_joint_pos_vel; walk_* columns: the walk before the carry); the last row runs the same plan "
-        "with the walks planned but not simulated. arm_path_m is foot_b's path length in the carry; "
+        "(pd_joint_pos_vel; walk_* columns: the walk before the carry); a task's last row runs the same "
+        "plan with the walks planned but not simulated. arm_path_m is foot_b's path length in the carry; "
         "contact_steps count control steps with a link touching a structure module; sim_to_wall = "
         "simulated / wall-clock time (one process, CPU physx)."
     )
     extra = {
         "execution": reports,
-        "plans": {k: None if v is None else plan_to_dict(v) for k, v in plans.items()},
+        "plans": {
+            t: {k: None if v is None else plan_to_dict(v) for k, v in per.items()} for t, per in plans.items()
+        },
     }
     write_tables(
         args.out_dir, "execution", "Execution benchmark", provenance(argv), COLUMNS, rows, notes, extra

@@ -50,10 +50,12 @@ from maniskill_recon.model.orientation import ROTATION_MATRICES
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.surface_map import SurfaceMap
 from maniskill_recon.sim.handling_plan import HandlingSetup, L, pose_matrix
+from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
 from maniskill_recon.sim.walking import Run, Swing, WalkError, account, new_stats, plan_swing, walk
 
 ENV_ID, WALK_ENV_ID = "SpacecraftHandling-v1", "SpacecraftWalkStep-v1"
-POS_TOL_M, ANGLE_TOL_DEG = 2e-3, 0.5
+POS_TOL_M = SpacecraftStructureEnv.SUCCESS_POS_TOL
+ANGLE_TOL_DEG = math.degrees(SpacecraftStructureEnv.SUCCESS_ANGLE_TOL)
 #: Render every this many control steps (20 Hz -> 4 video frames per simulated second).
 VIDEO_EVERY = 5
 

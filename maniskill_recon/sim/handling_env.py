@@ -73,8 +73,6 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
     GPU buffers. The GPU path is untested (it was written on a machine without a GPU).
     """
 
-    SUCCESS_POS_TOL = 2e-3
-    SUCCESS_ANGLE_TOL = math.radians(0.5)
     LATCH_POS_TOL = 5e-3
     LATCH_ANGLE_TOL = math.radians(2.0)
     MAX_REWARD = 4.0

@@ -57,6 +57,9 @@ class SpacecraftStructureEnv(BaseEnv):
 
     SIM_FREQ = 100
     CONTROL_FREQ = 20
+    #: A pose counts as reached (a docked module, a foot on its foothold) within 2 mm and 0.5 deg.
+    SUCCESS_POS_TOL = 2e-3
+    SUCCESS_ANGLE_TOL = math.radians(0.5)
     #: PhysX collision groups 0/1: shapes A, B collide iff ``A.g0 & B.g1 or B.g0 & A.g1``. Links
     #: (1, 0b11) meet each other, the feet (default 1, 1) and structure modules (0b10, 0); feet
     #: and modules never meet: the plates sit flush on faces by design. A carried module (0, 0)

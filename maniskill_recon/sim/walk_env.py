@@ -9,7 +9,6 @@ a carry ends at the carry's start pose instead of on a face (``dock=False``).
 
 from __future__ import annotations
 
-import math
 import os
 from typing import Any
 
@@ -73,8 +72,6 @@ class SpacecraftWalkStepEnv(SpacecraftStructureEnv):
     - foot_b within 2 mm (position) and 0.5 deg (rotation) of ``foothold``.
     """
 
-    SUCCESS_POS_TOL = 2e-3
-    SUCCESS_ANGLE_TOL = math.radians(0.5)
     MAX_REWARD = 2.0
 
     def __init__(

@@ -124,7 +124,7 @@ def test_shortcut_keeps_only_needed_knots() -> None:
 
 
 def test_a_folded_start_lifts_only_as_far_as_is_free_and_still_swings_clear() -> None:
-    from maniskill_recon.sim.walking import ArmModel, free_lift, lift, plan_swing
+    from maniskill_recon.motion.walking import ArmModel, free_lift, lift, plan_swing
 
     # foot_b docked with the arm folded (j3 near its limit): lifting it straight by a module edge
     # would fold link4 through link1, so the direct swings all collide with the arm itself
@@ -144,7 +144,7 @@ def test_a_folded_start_lifts_only_as_far_as_is_free_and_still_swings_clear() ->
 
 def test_the_cube_foot_b_stands_on_is_left_out_of_its_check_even_a_hair_off() -> None:
     from maniskill_recon.motion import face_frame
-    from maniskill_recon.sim.walking import ArmModel
+    from maniskill_recon.motion.walking import ArmModel
 
     cubes = np.array([[0.0, 0.0, 0.0], [MODULE_EDGE_M, 0.0, 0.0], [5.0, 5.0, 5.0]])
     root = face_frame((0, 0, 0), 4)  # foot_a on top of cube 0
@@ -157,8 +157,7 @@ def test_the_cube_foot_b_stands_on_is_left_out_of_its_check_even_a_hair_off() ->
 
 def test_walk_refuses_a_step_whose_every_swing_touches(monkeypatch: pytest.MonkeyPatch) -> None:
     from maniskill_recon.assets import default_task
-    from maniskill_recon.motion import SurfaceMap
-    from maniskill_recon.sim import walking
+    from maniskill_recon.motion import SurfaceMap, walking
 
     config = default_task().initial
     smap = SurfaceMap.build(config)

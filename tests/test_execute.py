@@ -57,7 +57,7 @@ def tee8_failing() -> tuple[Task, Plan]:
 
 # -- feasibility ----------------------------------------------------------------------------------
 def test_executable_agrees_with_plan_handling_on_the_default_task() -> None:
-    from maniskill_recon.sim.handling_plan import plan_handling
+    from maniskill_recon.motion.handling import plan_handling
 
     task = default_task()
     moves = best_plan(task).moves[:3]
@@ -98,7 +98,7 @@ def test_count_executable_with_walking() -> None:
 def test_role_swap_rerooting_keeps_the_arm_shape() -> None:
     from maniskill_recon.kinematics import fk
     from maniskill_recon.motion import face_frame, joint_positions
-    from maniskill_recon.sim.walking import reroot
+    from maniskill_recon.motion.walking import reroot
 
     root = face_frame((0, 0, 0), 4)
     rng = np.random.default_rng(0)
@@ -161,9 +161,9 @@ def test_physical_walking_simulates_every_swing_without_contacts() -> None:
 
 
 def test_a_missed_foothold_stops_the_walk() -> None:
+    from maniskill_recon.motion.walking import WalkError, plan_swing
     from maniskill_recon.sim.execute import _swing_runner
     from maniskill_recon.sim.walk_env import default_step
-    from maniskill_recon.sim.walking import WalkError, plan_swing
 
     task = default_task()
     base, q0, foothold = default_step(task)

@@ -2,7 +2,7 @@
 
 The lattice model (:mod:`maniskill_recon.model`) only knows whether a move is *legal*; whether the
 walking arm can *carry it out* depends on reach and collisions. A move is **executable** when
-:func:`~maniskill_recon.sim.handling_plan.plan_handling` finds a collision-free handling path from a
+:func:`~maniskill_recon.motion.handling.plan_handling` finds a collision-free handling path from a
 base face the arm can *walk to*:
 
 * with ``base_node`` given (the surface-map node foot_a stands on now), the walkable faces are the
@@ -12,32 +12,18 @@ base face the arm can *walk to*:
 
 plan_handling's least-joint-travel base is used when it is walkable (so the predicate agrees with
 it); otherwise the walkable candidate bases are tried one by one, nearest (fewest steps) first.
-
-plan_handling lives in :mod:`maniskill_recon.sim`, whose package import pulls in SAPIEN; it is
-imported lazily so that this module (and planners using it) stays importable without SAPIEN loaded.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import networkx as nx
 
 from maniskill_recon.model import Configuration, Move, Plan, Task
 from maniskill_recon.model.orientation import DIRECTION_TUPLES, ROTATION_FACES
+from maniskill_recon.motion.handling import HandlingSetup, plan_handling
 from maniskill_recon.motion.surface_map import SurfaceMap
-
-if TYPE_CHECKING:
-    from maniskill_recon.sim.handling_plan import HandlingSetup
-
-
-def _plan_handling(
-    config: Configuration, move: Move, base_face: tuple[int, int] | None = None
-) -> HandlingSetup:
-    # Lazy: importing maniskill_recon.sim (the package) loads SAPIEN and ManiSkill.
-    from maniskill_recon.sim.handling_plan import plan_handling
-
-    return plan_handling(config, move, base_face)
 
 
 def node_of(config: Configuration, face: tuple[int, int]) -> int:
@@ -85,7 +71,7 @@ def executable(
     if reason is not None:
         return False, f"illegal move: {reason}", {}
     try:
-        best = _plan_handling(config, move)
+        best = plan_handling(config, move)
     except ValueError as err:
         return False, str(err), {}
     best_node = node_of(config, best.base)
@@ -120,7 +106,7 @@ def executable(
             continue
         tried += 1
         try:
-            return ok(_plan_handling(config, move, face_of(config, node)), node)
+            return ok(plan_handling(config, move, face_of(config, node)), node)
         except ValueError:
             continue
     return (

@@ -18,6 +18,7 @@ import numpy as np
 
 from maniskill_recon.kinematics import fk_batch
 from maniskill_recon.kinematics.constants import HUB_LENGTH_M, LINK_RADIUS_M
+from maniskill_recon.motion.collision import point_segment_distance, segment_distance
 from maniskill_recon.motion.surface_map import FOOT_TILE_RADIUS_M, FOOT_TILES, joint_positions, pitch_axis
 
 #: Extra clearance between two parts of the arm beyond their radii.
@@ -28,34 +29,6 @@ LINK_PAIRS = ((0, 2), (0, 3), (1, 3))
 FOOT_LINKS = ((1, 2, 3), (0, 1, 2))
 #: Hubs (at j2..j4 = joint index 1..3) checked against each foot: not the one of the foot's own link.
 FOOT_HUBS = ((1, 2, 3), (1, 2))
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("...i,...i->...", a, b)
-
-
-def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance ``(...)`` from points ``p`` to segments ``a``-``b`` (all ``(..., 3)``, ``a != b``)."""
-    d = b - a
-    t = np.clip(_dot(p - a, d) / _dot(d, d), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[..., None] * d), axis=-1)
-
-
-def segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Distance ``(...)`` between segments ``p1``-``q1`` and ``p2``-``q2`` (non-degenerate).
-
-    The closest-point parameters of the two infinite lines, clamped to the segments and
-    re-projected (Ericson, *Real-Time Collision Detection*, 5.1.9); parallel segments use s = 0.
-    """
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e, b, c, f = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2), _dot(d1, r), _dot(d2, r)
-    denom = a * e - b * b
-    parallel = denom <= 1e-12 * a * e
-    s = np.where(parallel, 0.0, np.clip((b * f - c * e) / np.where(parallel, 1.0, denom), 0.0, 1.0))
-    t = (b * s + f) / e
-    s = np.where(t < 0.0, np.clip(-c / a, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / a, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    return np.linalg.norm(p1 + s[..., None] * d1 - (p2 + t[..., None] * d2), axis=-1)
 
 
 def self_clearance(q: np.ndarray) -> np.ndarray:

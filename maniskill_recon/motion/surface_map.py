@@ -45,15 +45,18 @@ from maniskill_recon.kinematics.constants import (
 from maniskill_recon.model.lattice import Cell
 from maniskill_recon.model.orientation import DIRECTION_TUPLES, DIRECTION_VECTORS, ROTATION_FACES
 from maniskill_recon.model.spacecraft import Configuration
+from maniskill_recon.motion.collision import point_box_distance, segment_box_distance
 
 L = MODULE_EDGE_M
 A1 = LINK_LENGTHS_M[0]
 _LINKS = np.asarray(LINK_LENGTHS_M, dtype=float)
-#: Maximum spacing of the collision samples along the arm's axis.
+#: The one clearance the planners ask of every part of the arm (and of a carried module) from
+#: every module, beyond the parts' own radii, on top of exact distances.
+PLANNING_CLEARANCE_M = 0.01
+#: A link tube collides with a cube when its axis comes closer than this (exact segment-box distance).
+COLLISION_MARGIN_M = LINK_RADIUS_M + PLANNING_CLEARANCE_M
+#: Spacing of the points :func:`chain_samples` puts along the arm (for callers that need points).
 SAMPLE_SPACING_M = 0.02
-#: Cubes are inflated by the link radius plus half a sample spacing: every point of the checked
-#: part of the axis is within ``SAMPLE_SPACING_M / 2`` of a sample, so no penetration is missed.
-COLLISION_MARGIN_M = LINK_RADIUS_M + SAMPLE_SPACING_M / 2
 #: The first/last part of the chain (arc length) that is not checked: there the links leave the
 #: plate, which touches its own module by design. Links 1 and 4 run along the face normals into the
 #: free cells, so beyond this distance they are checked like the rest.
@@ -122,26 +125,6 @@ def joint_positions(q: np.ndarray) -> np.ndarray:
     return np.concatenate([origin, np.cumsum(segments, axis=-2)], axis=-2)
 
 
-def _sample_params() -> tuple[np.ndarray, np.ndarray]:
-    """Link index and fraction along it of every collision sample (the joints j2..j4 included)."""
-    bounds = np.concatenate([[0.0], np.cumsum(_LINKS)])
-    n = math.ceil((ARM_LENGTH_M - 2 * FOOT_CLEARANCE_M) / SAMPLE_SPACING_M) + 1
-    s = np.unique(
-        np.concatenate([np.linspace(FOOT_CLEARANCE_M, ARM_LENGTH_M - FOOT_CLEARANCE_M, n), bounds[1:-1]])
-    )
-    link = np.clip(np.searchsorted(bounds, s, side="right") - 1, 0, 3)
-    return link, (s - bounds[link]) / _LINKS[link]
-
-
-_SAMPLE_LINK, _SAMPLE_FRAC = _sample_params()
-
-
-#: Offsets of the hub samples along the pitch axis (the hubs' length, at most a sample spacing apart).
-_HUB_OFFSETS = np.linspace(
-    -HUB_LENGTH_M / 2, HUB_LENGTH_M / 2, math.ceil(HUB_LENGTH_M / SAMPLE_SPACING_M) + 1
-)
-
-
 def pitch_axis(q: np.ndarray) -> np.ndarray:
     """Unit direction ``(..., 3)`` (foot_a frame) of the parallel pitch axes j2..j4: normal to the
     plane the links lie in, ``z x u`` with ``u = (cos q1, sin q1, 0)``."""
@@ -149,26 +132,45 @@ def pitch_axis(q: np.ndarray) -> np.ndarray:
     return np.stack([-np.sin(q[..., 0]), np.cos(q[..., 0]), np.zeros_like(q[..., 0])], axis=-1)
 
 
-def chain_samples(q: np.ndarray) -> np.ndarray:
-    """Collision sample points ``(..., S, 3)`` in foot_a's frame: along the arm's axis, then
-    across the hubs of j2..j4 (along the pitch axis, out of the links' plane)."""
+def chain_segments(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The checked part of the arm as segments ``(start, end)``, each ``(..., 7, 3)`` in foot_a's
+    frame: the axis of link1..link4 without the first and last ``FOOT_CLEARANCE_M`` of it, then
+    the hubs of j2..j4 (along the pitch axis, out of the links' plane)."""
     J = joint_positions(q)
-    start, end = J[..., _SAMPLE_LINK, :], J[..., _SAMPLE_LINK + 1, :]
-    axis = start + _SAMPLE_FRAC[:, None] * (end - start)
-    hubs = J[..., 1:4, None, :] + _HUB_OFFSETS[:, None] * pitch_axis(q)[..., None, None, :]
-    return np.concatenate([axis, hubs.reshape(*hubs.shape[:-3], -1, 3)], axis=-2)
+    start, end = J[..., :4, :].copy(), J[..., 1:, :].copy()
+    d1 = (J[..., 1, :] - J[..., 0, :]) / _LINKS[0]
+    d4 = (J[..., 4, :] - J[..., 3, :]) / _LINKS[3]
+    start[..., 0, :] += FOOT_CLEARANCE_M * d1
+    end[..., 3, :] -= FOOT_CLEARANCE_M * d4
+    half_hub = (HUB_LENGTH_M / 2) * pitch_axis(q)[..., None, :]
+    hubs = J[..., 1:4, :]
+    return (
+        np.concatenate([start, hubs - half_hub], axis=-2),
+        np.concatenate([end, hubs + half_hub], axis=-2),
+    )
 
 
 def chain_clearance(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) -> np.ndarray:
-    """``(...)`` smallest distance from the arm's checked axis samples (see :func:`chain_collides`)
-    to a module cube (exact point-box distance; 0 inside a cube, ``inf`` without cubes)."""
+    """``(...)`` smallest distance from the arm's checked segments (see :func:`chain_collides`)
+    to a module cube (exact segment-box distance; 0 touching or inside, ``inf`` without cubes)."""
     P_a = np.asarray(P_a, dtype=float)
-    pts = chain_samples(q) @ np.swapaxes(P_a[..., :3, :3], -1, -2) + P_a[..., None, :3, 3]
-    best = np.full(pts.shape[:-2], np.inf)
-    for c in np.asarray(cube_centres, dtype=float).reshape(-1, 3):
-        gap = np.maximum(np.abs(pts - c) - L / 2, 0.0)
-        best = np.minimum(best, np.einsum("...i,...i->...", gap, gap).min(axis=-1))
-    return np.sqrt(best)
+    a, b = chain_segments(q)
+    R, t = np.swapaxes(P_a[..., :3, :3], -1, -2), P_a[..., None, :3, 3]
+    a, b = a @ R + t, b @ R + t
+    cubes = np.asarray(cube_centres, dtype=float).reshape(-1, 3)
+    best = np.full(a.shape[:-2], np.inf)
+    # broad phase: a segment farther from a cube's centre than its half length plus the cube's
+    # half diagonal plus the margin cannot be near it
+    mid, half_len = (a + b) / 2, np.linalg.norm(b - a, axis=-1) / 2
+    reach = half_len + math.sqrt(3) * L / 2 + COLLISION_MARGIN_M + 0.1
+    for c in cubes:
+        near = np.linalg.norm(mid - c, axis=-1) < reach
+        if not near.any():
+            continue
+        d = np.full(near.shape, np.inf)
+        d[near] = segment_box_distance(a[near] - c, b[near] - c, L / 2)
+        best = np.minimum(best, d.min(axis=-1))
+    return best
 
 
 def chain_collides(
@@ -177,8 +179,8 @@ def chain_collides(
     """Collision test of arm configurations against the module cubes.
 
     The arm is modelled as its axis (a polyline through j1..j5) and its pitch hubs (segments
-    across j2..j4) swept by a sphere of radius ``LINK_RADIUS_M``; it collides when a sample comes
-    closer than ``COLLISION_MARGIN_M`` to a cube (exact point-box distance), ignoring the first
+    across j2..j4) swept by a sphere of radius ``LINK_RADIUS_M``; it collides when a segment comes
+    closer than ``COLLISION_MARGIN_M`` to a cube (exact segment-box distance), ignoring the first
     and last ``FOOT_CLEARANCE_M`` of the axis, where it leaves the foot plates. Foot plates, the carried
     module and self-collision are not modelled here (see :mod:`~maniskill_recon.motion
     .self_collision` for the latter).
@@ -205,32 +207,29 @@ FOOT_TILES = np.array(
 )
 
 
-def _foot_b_parts() -> tuple[np.ndarray, np.ndarray]:
-    """foot_b's end of the arm in foot_b's frame, which :func:`chain_samples` leaves out: points
-    of link4's axis from its tube's end to ``FOOT_CLEARANCE_M`` (spheres of the link radius) and
-    the plate's tiles: ``(points (P, 4), radii (P,))``."""
-    tube_end = FOOT_PLATE_SIZE_M[2] + PLATE_GAP_M
-    n = math.ceil((FOOT_CLEARANCE_M - tube_end) / SAMPLE_SPACING_M) + 1
-    axis = np.array([[0.0, 0.0, d, 1.0] for d in np.linspace(tube_end, FOOT_CLEARANCE_M, n)])
-    radii = [LINK_RADIUS_M] * len(axis) + [FOOT_TILE_RADIUS_M] * len(FOOT_TILES)
-    return np.vstack([axis, FOOT_TILES]), np.array(radii)
-
-
-_FOOT_B_POINTS, _FOOT_B_RADII = _foot_b_parts()
+#: foot_b's end of link4's axis in foot_b's frame, which :func:`chain_segments` leaves out: from
+#: its tube's end at the plate to ``FOOT_CLEARANCE_M``.
+_FOOT_B_AXIS = np.array(
+    [[0.0, 0.0, FOOT_PLATE_SIZE_M[2] + PLATE_GAP_M, 1.0], [0.0, 0.0, FOOT_CLEARANCE_M, 1.0]]
+)
 
 
 def foot_b_clearance(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) -> np.ndarray:
-    """``(N,)`` smallest surface distance from foot_b's end (its plate and the end of link4, which
-    :func:`chain_collides` leaves out because a docked plate touches its module) to a cube, for
-    postures ``q`` (``(N, 5)``) of the arm rooted at ``P_a``: negative inside. The caller leaves
-    out the cubes foot_b stands on at the swing's ends."""
+    """``(N,)`` smallest surface distance from foot_b's end (its plate as 3 x 3 tile spheres and
+    the end of link4's tube, which :func:`chain_collides` leaves out because a docked plate touches
+    its module) to a cube, for postures ``q`` (``(N, 5)``) of the arm rooted at ``P_a``: negative
+    inside (exact sphere-box and segment-box distances). The caller leaves out the cubes foot_b
+    stands on at the swing's ends."""
     cubes = np.asarray(cube_centres, dtype=float).reshape(-1, 3)
     q = np.atleast_2d(q)
     if len(cubes) == 0:
         return np.full(len(q), np.inf)
-    pts = (np.asarray(P_a, dtype=float) @ fk_batch(q) @ _FOOT_B_POINTS.T)[:, :3].swapaxes(1, 2)  # (N, P, 3)
-    gap = np.maximum(np.abs(pts[:, :, None] - cubes) - L / 2, 0.0)  # (N, P, M, 3)
-    return (np.linalg.norm(gap, axis=-1).min(axis=-1) - _FOOT_B_RADII).min(axis=-1)
+    F = np.asarray(P_a, dtype=float) @ fk_batch(q)
+    tiles = (F @ FOOT_TILES.T)[:, :3].swapaxes(1, 2)  # (N, 9, 3)
+    axis = (F @ _FOOT_B_AXIS.T)[:, :3].swapaxes(1, 2)  # (N, 2, 3)
+    d_tiles = point_box_distance(tiles[:, :, None] - cubes, L / 2).min(axis=(1, 2)) - FOOT_TILE_RADIUS_M
+    d_axis = segment_box_distance(axis[:, None, 0] - cubes, axis[:, None, 1] - cubes, L / 2).min(axis=1)
+    return np.minimum(d_tiles, d_axis - LINK_RADIUS_M)
 
 
 @cache

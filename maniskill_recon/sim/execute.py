@@ -11,13 +11,13 @@ The carries are always simulated; the walks are simulated with the default
   retreat, swing, dock); the links collide with the structure, the env latches and releases the
   module. Joint tracking, contacts and the module's final pose are measured in the simulation.
 * **Walking** (physical mode). Between carries the arm walks along the surface map's A* footholds
-  (:mod:`maniskill_recon.sim.walking` plans each swing: lift, quintic swing, lower, free of the arm
+  (:mod:`maniskill_recon.motion.walking` plans each swing: lift, quintic swing, lower, free of the arm
   model's collisions with the structure and itself; a step with no such swing is detoured around,
   and when no detour helps the run stops before the arm moves). Every swing is one
   ``SpacecraftWalkStep-v1`` episode rooted at the foot that stands, PD-tracking the swing; a foot
   that ends more than 2 mm / 0.5 deg off its foothold stops the run. Then the role swap: the next
   episode is rooted at the foot that just docked (the same URDF: walker5 is symmetric), at the joint
-  vector :func:`~maniskill_recon.sim.walking.reroot` gives. A last swing brings the free foot to
+  vector :func:`~maniskill_recon.motion.walking.reroot` gives. A last swing brings the free foot to
   the carry's start pose. Each episode starts from the planned joint vector; the previous episode
   ended within the foot error the report gives (``max_foot_error_mm``) of it.
 
@@ -48,10 +48,10 @@ from maniskill_recon.model import Configuration, Plan, Task
 from maniskill_recon.model.files import write_json_atomic
 from maniskill_recon.model.orientation import ROTATION_MATRICES
 from maniskill_recon.motion.feasibility import executable
+from maniskill_recon.motion.handling import HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.surface_map import SurfaceMap
-from maniskill_recon.sim.handling_plan import HandlingSetup, L, pose_matrix
+from maniskill_recon.motion.walking import Run, Swing, WalkError, account, new_stats, plan_swing, walk
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
-from maniskill_recon.sim.walking import Run, Swing, WalkError, account, new_stats, plan_swing, walk
 
 ENV_ID, WALK_ENV_ID = "SpacecraftHandling-v1", "SpacecraftWalkStep-v1"
 POS_TOL_M = SpacecraftStructureEnv.SUCCESS_POS_TOL

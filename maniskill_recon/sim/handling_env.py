@@ -20,8 +20,9 @@ from mani_skill.utils.structs import Pose
 
 from maniskill_recon.model import Move, Task
 from maniskill_recon.motion import joint_positions
-from maniskill_recon.sim.handling_plan import L, best_first_move, plan_handling, resolve_task
+from maniskill_recon.motion.handling import L, plan_handling
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv, quat_angle, raw_pose
+from maniskill_recon.sim.task_setup import best_first_move, resolve_task
 
 
 def compose_raw_poses(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

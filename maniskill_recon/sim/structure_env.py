@@ -27,8 +27,9 @@ from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD
 from maniskill_recon.model import Task
+from maniskill_recon.motion.handling import L, pose_matrix
 from maniskill_recon.sim.agent import Walker5
-from maniskill_recon.sim.handling_plan import MESH_DIR, L, pose_matrix
+from maniskill_recon.sim.task_setup import MESH_DIR
 
 
 def sapien_pose(T: np.ndarray) -> sapien.Pose:

@@ -21,9 +21,10 @@ from maniskill_recon.kinematics import fk, ik
 from maniskill_recon.kinematics.constants import FOOT_PLATE_SIZE_M
 from maniskill_recon.model import Task
 from maniskill_recon.motion import chain_collides, joint_positions
+from maniskill_recon.motion.handling import L
 from maniskill_recon.motion.surface_map import SurfaceMap
-from maniskill_recon.sim.handling_plan import L, resolve_task
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv, quat_angle, raw_pose
+from maniskill_recon.sim.task_setup import resolve_task
 
 
 def default_step(task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -41,7 +42,7 @@ def default_step(task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                     return q, pose
         return None
 
-    from maniskill_recon.sim.walking import plan_swing
+    from maniskill_recon.motion.walking import plan_swing
 
     for a in sorted(smap.graph):
         base = smap.foothold(a, 0)

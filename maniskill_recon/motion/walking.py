@@ -31,16 +31,17 @@ import numpy as np
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, ik
 from maniskill_recon.model import Configuration
 from maniskill_recon.motion import chain_clearance, chain_collides, joint_positions, quintic, quintic_eval
+from maniskill_recon.motion.collision import swept_samples
+from maniskill_recon.motion.handling import ARM_REACH_M, SWEEP_STEP_M, L, _duration, _inv, dense_line
 from maniskill_recon.motion.joint_planner import Blocked, rrt_connect
 from maniskill_recon.motion.self_collision import SELF_GAP_M, self_clearance, self_collides
 from maniskill_recon.motion.surface_map import (
     COLLISION_MARGIN_M,
-    SAMPLE_SPACING_M,
+    PLANNING_CLEARANCE_M,
     SurfaceMap,
     foot_b_clearance,
 )
-from maniskill_recon.motion.trajectory import _sample_times, cartesian_line, translated
-from maniskill_recon.sim.handling_plan import L, _duration, _inv
+from maniskill_recon.motion.trajectory import _sample_times, translated
 
 #: Lift heights of the free foot, tried in turn until a swing clears the structure.
 LIFTS_M = (L, 2 * L, 3 * L)
@@ -49,8 +50,8 @@ REROOT_TOL_M = 1e-6
 #: Clearance preferred beyond the collision model's margins (the PD loop lags ~2 cm at the tip):
 #: a tie-break among direct swings, and asked of RRT-Connect's paths away from their ends.
 SWING_CLEARANCE_M = 0.03
-#: Margin of foot_b's end (exact spheres; its axis points 2 cm apart) against the cubes.
-FOOT_B_MARGIN_M = SAMPLE_SPACING_M / 2
+#: Margin of foot_b's end (exact sphere-box and segment-box distances) against the cubes.
+FOOT_B_MARGIN_M = PLANNING_CLEARANCE_M
 #: Joint distance from a swing's lifted ends within which RRT-Connect asks no extra clearance.
 END_ZONE_RAD = 0.3
 #: ``collides(qs)``: ``(N, 5)`` postures -> ``(N,)`` bools.
@@ -129,7 +130,7 @@ def lift(q: np.ndarray, height: float = L) -> np.ndarray:
     q = np.clip(q, *np.asarray(JOINT_LIMITS_RAD).T)
     T = fk(q)
     try:
-        line = cartesian_line(T, translated(T, height * T[:3, 2]), 10, q)
+        line = dense_line(T, translated(T, height * T[:3, 2]), q)
     except ValueError:
         return q[None]
     if np.abs(line[0] - q).max() > 1e-6:
@@ -156,7 +157,11 @@ def make_swing(
     for a, b in zip(knots[:-1], knots[1:], strict=True):
         T = _duration(np.stack([a, b]))
         parts.append(("quintic", (a, b), T))
-        samples.append(quintic_eval(quintic(a, b, T), np.linspace(0.0, T, max(2, math.ceil(T * 20) + 1)))[0])
+        # a quintic at rest at both ends moves each joint monotonically at up to 15/8 of its mean
+        # speed: sampled at the straight line's count times 15/8, no point moves more than a
+        # sweep step between two samples
+        n = math.ceil(1.875 * (len(swept_samples(a, b, ARM_REACH_M, SWEEP_STEP_M)) - 1)) + 1
+        samples.append(quintic_eval(quintic(a, b, T), np.linspace(0.0, T, max(n, math.ceil(T * 20) + 1)))[0])
     parts.append(("line", down, _duration(down) if len(down) > 1 else 0.0))
     samples.append(down)
     return Swing(tuple(parts), np.concatenate(samples), sum(T for _, _, T in parts))

@@ -1,0 +1,327 @@
+"""Geometry of one handling episode, solved in numpy before any simulation.
+
+Where the arm stands (a free face that stays free after the move), which face of the module foot_b
+grasps, the roll and IK branch, and the joint path along the handling path of the paper's Fig. 11
+(retreat along the grasped interface normal, swing, dock along the target normal): every candidate is
+checked for IK along the whole path and for collisions (links against the other modules and the
+carried module, the arm against itself, the carried module against the structure); the candidate
+with the least joint travel wins, so the choice is deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from maniskill_recon.kinematics import LINK_LENGTHS_M, MODULE_EDGE_M, fk_batch, ik
+from maniskill_recon.kinematics.constants import JOINT_VELOCITY_RAD_S, LINK_RADIUS_M
+from maniskill_recon.model import Configuration, Move
+from maniskill_recon.model.orientation import DIRECTION_TUPLES, ROTATION_FACES, ROTATION_MATRICES
+from maniskill_recon.motion.collision import (
+    box_box_distance,
+    box_box_gap,
+    segment_box_distance,
+    swept_samples,
+)
+from maniskill_recon.motion.self_collision import self_collides
+from maniskill_recon.motion.surface_map import (
+    COLLISION_MARGIN_M,
+    PLANNING_CLEARANCE_M,
+    chain_collides,
+    chain_segments,
+    face_frame,
+    joint_positions,
+)
+from maniskill_recon.motion.trajectory import HandlingPath, cartesian_line, handling_path
+
+L = MODULE_EDGE_M
+_HALF = L / 2
+#: Largest distance any point of the arm, its hubs, foot_b's plate or a carried module can travel
+#: between two collision-checked samples of a handling path: at most twice the clearance, so a
+#: sample clear by :data:`PLANNING_CLEARANCE_M` keeps every point between it and its neighbours
+#: out of contact (each point is within half a step of a sample).
+SWEEP_STEP_M = 2 * PLANNING_CLEARANCE_M
+#: A carried module's farthest point from foot_b's frame origin (the grasp face centre): a far
+#: corner, ``sqrt((L/2)^2 + (L/2)^2 + L^2)``, plus a tube radius for the link at the plate.
+_LOAD_M = math.sqrt(1.5) * L + LINK_RADIUS_M
+#: ``R_k``: largest distance from joint k's axis of a point that joint k moves (the links beyond
+#: it, and the load), bounding every point's speed by ``sum_k R_k |dq_k|``.
+PAYLOAD_REACH_M = (
+    np.array(
+        [sum(LINK_LENGTHS_M[1:]), sum(LINK_LENGTHS_M[1:]), sum(LINK_LENGTHS_M[2:]), LINK_LENGTHS_M[3], 0.0]
+    )
+    + _LOAD_M
+)
+#: ``R_k`` of the bare arm: the links beyond joint k and foot_b's plate (half-diagonal 0.21 m).
+ARM_REACH_M = PAYLOAD_REACH_M - _LOAD_M + 0.25
+#: How far from the retreated pose P1 and the pose P2 above the target the swing's carried module
+#: may touch (not penetrate) its neighbours, as on the lines: one sweep step plus the clearance.
+DOCK_WINDOW_M = SWEEP_STEP_M + PLANNING_CLEARANCE_M
+#: On the retreat and dock lines a carried module may sink this far into a neighbour's face in
+#: the planning model (numerical slack of an exact slide along it).
+DOCK_PENETRATION_M = 1e-4
+
+
+def pose_matrix(cell: tuple[int, int, int], orientation: int) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = ROTATION_MATRICES[orientation]
+    T[:3, 3] = np.asarray(cell, dtype=float) * L
+    return T
+
+
+def _inv(T: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def _neighbour(cell: tuple[int, int, int], direction: int) -> tuple[int, int, int]:
+    dx, dy, dz = DIRECTION_TUPLES[direction]
+    return (cell[0] + dx, cell[1] + dy, cell[2] + dz)
+
+
+@dataclass(frozen=True)
+class HandlingSetup:
+    """One solved handling episode; poses are 4x4 world transforms unless said otherwise.
+
+    ``base``: ``(module id, local face)`` foot_a stands on. ``grasp_face``: the moved module's
+    local face foot_b docks on (free before and after the move). ``grasp_frames``: the 4 foot
+    frames on it at the pick (one per 90-degree roll); ``module_in_foot[r]``: the module's pose in
+    foot_b's frame when latched with roll ``r``. ``path``: the Fig. 11 handling path (foot_a frame)
+    with roll ``roll``; ``durations``: its (retreat, swing, dock) times in seconds.
+    """
+
+    move: Move
+    module_index: int
+    base: tuple[int, int]
+    grasp_face: int
+    roll: int
+    base_pose: np.ndarray
+    goal_pose: np.ndarray
+    grasp_frames: np.ndarray
+    module_in_foot: np.ndarray
+    path: HandlingPath
+    durations: tuple[float, float, float]
+
+    @property
+    def init_qpos(self) -> np.ndarray:
+        """Episode start: foot_b retreated from the grasp face along its normal (pose P1)."""
+        return self.path.q_key[1]
+
+    def joint_targets(self, dt: float, settle_steps: int = 20, velocities: bool = False) -> np.ndarray:
+        """Scripted episode, one row per control step: ``(N, 5)`` ``pd_joint_pos`` targets, or
+        with ``velocities`` ``(N, 10)`` ``pd_joint_pos_vel`` targets (no damping lag).
+
+        The retreat line played backwards (approach), a pause for the latch, the handling path
+        (retreat, swing, dock), then ``settle_steps`` holding the docking pose.
+        """
+        full = self.path.trajectory(dt, self.durations)
+        n = int(np.count_nonzero(full.t <= self.durations[0] + 1e-9))
+        hold, settle = np.zeros((settle_steps // 2, 5)), np.zeros((settle_steps, 5))
+        q = np.concatenate([full.q[:n][::-1], hold + full.q[0], full.q, settle + full.q[-1]])
+        qd = np.concatenate([-full.qd[:n][::-1], hold, full.qd, settle])
+        return np.hstack([q, qd]) if velocities else q
+
+
+def _duration(q: np.ndarray) -> float:
+    """Quintic segment time keeping the peak joint speed (15/8 of the mean) under the limit."""
+    travel = np.maximum(np.abs(q[-1] - q[0]), np.abs(np.diff(q, axis=0)).sum(axis=0))
+    return max(1.0, 1.2 * 1.875 * float(np.max(travel / np.asarray(JOINT_VELOCITY_RAD_S))))
+
+
+def _carried_clear(M: np.ndarray, obstacles: np.ndarray, clearance: float) -> bool:
+    """Whether the carried module at world poses ``M`` (``(N, 4, 4)``) stays ``clearance`` from
+    every obstacle cube (axis-aligned in the world), exactly: a negative ``clearance`` allows that
+    much penetration depth. The separating-axis gap decides wherever it is conclusive; the exact
+    box-box distance the rest."""
+    if len(obstacles) == 0 or len(M) == 0:
+        return True
+    centres = M[:, :3, 3]
+    near = np.linalg.norm(centres[:, None] - obstacles[None], axis=-1) < math.sqrt(3) * L + clearance + 1e-9
+    n, k = np.nonzero(near)
+    if len(n) == 0:
+        return True
+    gap = box_box_gap(M[n, :3, :3], centres[n], _HALF, np.eye(3), obstacles[k], _HALF)
+    if clearance <= 0.0 or (gap < 0.0).any():
+        return bool((gap >= clearance).all())
+    unsure = gap < clearance  # apart, but the gap only bounds the distance from below
+    d = box_box_distance(
+        M[n[unsure], :3, :3], centres[n[unsure]], _HALF, np.eye(3), obstacles[k[unsure]], _HALF
+    )
+    return bool((d >= clearance).all())
+
+
+def _links_clear_of(M_local: np.ndarray, q: np.ndarray, margin: float) -> bool:
+    """Whether the arm's checked segments stay ``margin`` from the carried module's box, given
+    in foot_a's frame at each posture (``M_local``, ``(N, 4, 4)``)."""
+    a, b = chain_segments(q)  # (N, 7, 3)
+    R, t = M_local[:, None, :3, :3], M_local[:, None, :3, 3]
+    a_l = np.einsum("nsji,nsj->nsi", R, a - t)
+    b_l = np.einsum("nsji,nsj->nsi", R, b - t)
+    return bool((segment_box_distance(a_l, b_l, L / 2) >= margin).all())
+
+
+def _collides(
+    qs: tuple[np.ndarray, np.ndarray, np.ndarray],
+    P_base: np.ndarray,
+    obstacles: np.ndarray,
+    in_foot: np.ndarray,
+) -> bool:
+    """Whether the handling path (its retreat, swing and dock samples) collides in the exact model:
+    links with the other modules (:func:`chain_collides`), the arm with itself, the links with the
+    carried module (held at ``in_foot`` in foot_b's frame), and the carried module with the other
+    modules (box-box). On the swing every distance must exceed :data:`PLANNING_CLEARANCE_M`; on
+    the retreat and dock lines the carried module slides along the faces of its neighbours by
+    design (a translation into a free cell), so there, and on the swing within
+    :data:`DOCK_WINDOW_M` of the lines' ends, it only must not penetrate them by more than
+    :data:`DOCK_PENETRATION_M` (the expected-contact window)."""
+    retreat, swing, dock = qs
+    q = np.concatenate(qs)
+    if chain_collides(P_base, q, obstacles).any() or self_collides(q).any():
+        return True
+    M_local = fk_batch(q) @ in_foot  # carried module in foot_a's frame, (N, 4, 4)
+    if not _links_clear_of(M_local, q, COLLISION_MARGIN_M):
+        return True
+    W = P_base @ M_local
+    n0, n1 = len(retreat), len(retreat) + len(swing)
+    # the swing leaves P1 and reaches P2 next to the lattice cells of the lines: within
+    # DOCK_WINDOW_M of them it may touch (not penetrate), as on the lines
+    centres = W[:, :3, 3]
+    near_end = np.minimum(
+        np.linalg.norm(centres - centres[n0 - 1], axis=-1), np.linalg.norm(centres - centres[n1], axis=-1)
+    )
+    window = np.ones(len(W), dtype=bool)
+    window[n0:n1] = near_end[n0:n1] < DOCK_WINDOW_M
+    return not (
+        _carried_clear(W[~window], obstacles, PLANNING_CLEARANCE_M)
+        and _carried_clear(W[window], obstacles, -DOCK_PENETRATION_M)
+    )
+
+
+#: Corners of the space a load held at foot_b can occupy (foot_b frame: the module lies on the
+#: plate's face side, z in [-L, 0]); a bare foot plate lies inside it too.
+_LOAD_CORNERS = np.array(
+    [[x, y, z, 1.0] for x in (-L / 2, L / 2) for y in (-L / 2, L / 2) for z in (-L, 0.0)]
+)
+
+
+def max_point_step(qs: np.ndarray) -> float:
+    """Largest displacement between consecutive postures ``qs`` of any point of the links' axes
+    and of the load's box at foot_b (a rigid body's displacement is affine in the point, so its
+    largest is at a vertex: the joints and the box corners), plus the tube radius times the
+    largest joint step (the tubes' surface turns about their axes)."""
+    J = joint_positions(qs)
+    C = (fk_batch(qs) @ _LOAD_CORNERS.T)[:, :3].swapaxes(1, 2)
+    pts = np.concatenate([J, C], axis=1)
+    moved = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max()
+    dq = np.abs((np.diff(qs, axis=0) + np.pi) % (2 * np.pi) - np.pi)  # roll joints wrap at +-pi
+    return float(moved + LINK_RADIUS_M * dq.sum(axis=1).max())
+
+
+def dense_line(T0: np.ndarray, T1: np.ndarray, q0: np.ndarray) -> np.ndarray:
+    """The Cartesian line ``T0 -> T1`` (from IK branch ``q0``), sampled until no point of the arm
+    or of a load at foot_b moves more than :data:`SWEEP_STEP_M` between two samples
+    (:func:`max_point_step`). Raises ``ValueError`` where IK fails on the line."""
+    n = 11
+    while True:
+        line = cartesian_line(T0, T1, n, q0)
+        step = max_point_step(line)
+        if step <= SWEEP_STEP_M or n > 2000:
+            return line
+        n = int(np.ceil((n - 1) * 1.2 * step / SWEEP_STEP_M)) + 1
+
+
+def _paths(
+    T_pick: np.ndarray, T_place: np.ndarray
+) -> list[tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray], HandlingPath, np.ndarray]]:
+    """``(joint travel, (retreat, swing, dock) samples, path, swing samples)`` of the Fig. 11 path
+    from every IK branch at the pick (none when the place pose is out of reach or IK fails along
+    the lines). The swing is sampled by :func:`swept_samples` so that nothing passes between two
+    of its samples."""
+    out = []
+    if len(ik(T_place)) == 0:
+        return out
+    for q0 in ik(T_pick):
+        try:
+            path = handling_path(T_pick, T_place, d=L, q_start=q0)
+        except ValueError:
+            continue
+        swing = swept_samples(path.q_key[1], path.q_key[2], PAYLOAD_REACH_M, SWEEP_STEP_M)
+        travel = float(np.abs(np.diff(np.concatenate([path.retreat, swing, path.dock]), axis=0)).sum())
+        out.append((travel, path, swing))
+    return out
+
+
+def plan_handling(
+    config: Configuration, move: Move, base_face: tuple[int, int] | None = None
+) -> HandlingSetup:
+    """Choose the base face, grasp face and roll, and plan the joint path of one handling move.
+
+    Every free face of the structure that stays free after the move (or only ``base_face``) is
+    tried with every grasp face, foot_b roll and IK branch at the pick; a candidate needs a Fig. 11
+    path whose IK never fails and that is collision-free (:func:`_collides`). The arm does not
+    walk: a move that no single base face serves is refused. The least joint travel wins (ties:
+    id/face/roll/branch order), so the choice is deterministic. Raises ``ValueError`` when the
+    move is illegal or no candidate works.
+    """
+    after = config.apply(move)  # raises ValueError for an illegal move
+    i = config.ids.index(move.module)
+    start, dest, o_s, o_t = config.cells[i], after.cells[i], config.orientations[i], after.orientations[i]
+    grasps = [
+        g
+        for g in range(6)
+        if _neighbour(start, ROTATION_FACES[o_s][g]) not in config.cells
+        and _neighbour(dest, ROTATION_FACES[o_t][g]) not in after.cells
+    ]
+    M_s, M_t = pose_matrix(start, o_s), pose_matrix(dest, o_t)
+    obstacles = np.array([c for n, c in enumerate(config.cells) if n != i], dtype=float) * L
+    occupied = set(config.cells) | set(after.cells)
+    bases = [
+        (p, f)
+        for p in range(len(config))
+        for f in range(6)
+        if p != i
+        and _neighbour(config.cells[p], ROTATION_FACES[config.orientations[p]][f]) not in occupied
+        and (base_face is None or (config.ids[p], f) == tuple(base_face))
+    ]
+    if not bases:
+        raise ValueError(f"base face {base_face} is not a free face of a module that stays put")
+    candidates = []
+    for p, f in bases:
+        P_base = face_frame(config.cells[p], ROTATION_FACES[config.orientations[p]][f])
+        for g in grasps:
+            frames = np.stack([face_frame(start, ROTATION_FACES[o_s][g], r) for r in range(4)])
+            for r in range(4):
+                T_pick, T_place = _inv(P_base) @ frames[r], _inv(P_base) @ M_t @ _inv(M_s) @ frames[r]
+                for cost, path, swing in _paths(T_pick, T_place):
+                    meta = ((config.ids[p], f), P_base, g, frames, r)
+                    candidates.append((cost, len(candidates), path, swing, meta))
+    # Cheapest first; the (costly) collision test runs only until one candidate passes it.
+    candidates.sort(key=lambda c: c[:2])
+
+    def clear(c: tuple) -> bool:
+        path, swing, (_, P_base, _, frames, r) = c[2], c[3], c[4]
+        in_foot = _inv(frames[r]) @ M_s
+        # A cheap first pass on a subset of the samples rejects most candidates (a collision
+        # there is a collision of the path); only a survivor gets the dense lines and every sample.
+        coarse = (path.retreat, swing[:: max(1, len(swing) // 40)], path.dock)
+        if chain_collides(P_base, path.retreat, M_s[None, :3, 3]).any() or _collides(
+            coarse, P_base, obstacles, in_foot
+        ):
+            return False
+        retreat = dense_line(path.poses[0], path.poses[1], path.q_key[0])
+        dock = dense_line(path.poses[2], path.poses[3], path.q_key[2])
+        # The approach (the retreat line played backwards) happens with the module still in place.
+        approach_hits = chain_collides(P_base, retreat, M_s[None, :3, 3]).any()
+        return not approach_hits and not _collides((retreat, swing, dock), P_base, obstacles, in_foot)
+
+    chosen = next(filter(clear, candidates), None)
+    if chosen is None:
+        raise ValueError(f"no base face from which walker5 can carry out {move} without collisions")
+    _, _, path, swing, (base, P_base, g, frames, r) = chosen
+    in_foot = np.stack([_inv(F) @ M_s for F in frames])
+    durations = (_duration(path.retreat), _duration(swing), _duration(path.dock))
+    return HandlingSetup(move, i, base, g, r, P_base, M_t, frames, in_foot, path, durations)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import json
 import os
 from pathlib import Path
 
@@ -28,3 +30,20 @@ def bundled_task(name: str) -> Task:
     """A bundled task by file stem, e.g. ``"default16"`` or ``"example-L4"``."""
     path = SPACECRAFT_DIR / f"{name}.task.json"
     return load_task(path)
+
+
+MODULE_MASSES_FILE = ASSETS_DIR / "modules" / "module_masses.json"
+
+
+def module_mass(module_type: str) -> tuple[float, float]:
+    """``(mass kg, principal inertia kg m^2)`` of a module type, from ``module_masses.json`` (a
+    solid cube: ``I = m a^2 / 6`` about each axis through its centre); unknown types are generic."""
+    table = _mass_table()
+    m = float(table["mass_kg"].get(module_type, table["mass_kg"]["generic"]))
+    return m, m * float(table["edge_m"]) ** 2 / 6.0
+
+
+@functools.cache
+def _mass_table() -> dict:
+    with open(MODULE_MASSES_FILE, encoding="utf-8") as f:
+        return json.load(f)

@@ -173,3 +173,23 @@ def test_walk_refuses_a_step_whose_every_swing_touches(monkeypatch: pytest.Monke
     monkeypatch.setattr(walking, "plan_swing", touching)
     with pytest.raises(walking.WalkError, match=f"no collision-free step from surface node {b}"):
         walking.walk(config, smap, [b, c], q, smap.foothold(b, 0))
+
+
+def test_foot_b_may_not_sweep_through_the_module_it_stands_on_away_from_its_face() -> None:
+    """The cube under foot_b at a swing's end is left out only near that end: the plate pushed
+    15 cm into it is a collision, 1 cm above it is not."""
+    from maniskill_recon.motion import face_frame
+    from maniskill_recon.motion.trajectory import translated
+    from maniskill_recon.motion.walking import FOOT_END_WINDOW_M, ArmModel
+
+    cubes = np.array([[0.0, 0.0, 0.0], [MODULE_EDGE_M, 0.0, 0.0]])
+    root = face_frame((0, 0, 0), 4)
+    on_face = np.linalg.inv(root) @ face_frame((1, 0, 0), 4)
+    q_end = ik(on_face)[1]
+    model = ArmModel.for_swing(root, cubes, [q_end])
+    assert len(model.foot_cubes) == 1 and len(model.ends) == 1
+    inside = ik(translated(on_face, [0.0, 0.0, -0.15]), q_ref=q_end)
+    above = ik(translated(on_face, [0.0, 0.0, 0.01]), q_ref=q_end)
+    assert len(inside) and len(above) and FOOT_END_WINDOW_M < 0.15
+    assert model.foot_clearance(inside[:1])[0] < 0.0
+    assert model.foot_clearance(above[:1])[0] > 0.0

@@ -34,7 +34,11 @@ MOVE_FIELDS = {
     "sim_time_s",
     "wall_time_s",
     "max_tracking_error_rad",
-    "structure_contacts",
+    "contacts",
+    "unexpected_contact_steps",
+    "max_path_deviation_mm",
+    "dock_pos_error_mm",
+    "dock_angle_error_deg",
     "foot_b_path_m",
     "joint_travel_rad",
     "module_pos_error_m",
@@ -126,7 +130,11 @@ def test_cli_executes_a_plan_and_docks_every_module(tmp_path: Path) -> None:
     for m in out["moves"]:
         assert set(m) >= MOVE_FIELDS and m["success"]
         assert m["module_pos_error_m"] <= 2e-3 and m["module_angle_error_deg"] <= 0.5
-        assert m["structure_contacts"]["steps"] == 0  # the planned carries touch nothing
+        # measured before the latch to the structure: small, not zero by construction
+        assert 0.0 < m["dock_pos_error_mm"] <= 2.0 and 0.0 < m["dock_angle_error_deg"] <= 0.5
+        assert m["module_pos_error_m"] * 1e3 == pytest.approx(m["dock_pos_error_mm"], abs=0.05)
+        assert m["unexpected_contact_steps"] == 0  # the planned carries touch nothing unexpected
+        assert m["max_path_deviation_mm"] <= 10.0
         assert m["max_tracking_error_rad"] < 0.05
         assert m["walk"]["collision_samples"] == 0  # lifted swings clear the structure (chain model)
         assert not m["walk"]["physics"]  # planned, not simulated
@@ -135,11 +143,17 @@ def test_cli_executes_a_plan_and_docks_every_module(tmp_path: Path) -> None:
     assert final["max_pos_error_m"] <= 2e-3 and final["max_angle_error_deg"] <= 0.5
 
 
-def test_contacts_are_counted_for_prefixed_sub_scene_actors() -> None:
-    from maniskill_recon.sim.execute import _is_module
+def test_contacts_are_classified_for_prefixed_sub_scene_actors() -> None:
+    from maniskill_recon.contacts import body_name, classify
 
-    assert _is_module("scene-0_module_12") and _is_module("module_3")
-    assert not _is_module("link4") and not _is_module("scene-0_goal_marker")
+    assert body_name("scene-0_module_12") == "module_12" and body_name("link4") == "link4"
+    assert classify("module_3", "module_7", "module_3") == "carried_structure"
+    assert classify("link2", "module_3", "module_3") == "carried_arm"
+    assert classify("link2", "module_5", "module_3") == "link_structure"
+    assert classify("module_5", "foot_a", None) == "foot_structure"
+    assert classify("foot_b", "link2", None) == "link_link"
+    with pytest.raises(ValueError, match="two structure modules"):
+        classify("module_1", "module_2", None)
 
 
 def test_physical_walking_simulates_every_swing_without_contacts() -> None:
@@ -154,6 +168,8 @@ def test_physical_walking_simulates_every_swing_without_contacts() -> None:
     # every step and the swing to each carry's start ran in physics, none touched the structure
     assert all(len(w["physics"]) == w["steps"] + 1 for w in walks)
     assert out["totals"]["walking_contact_steps"] == 0 and out["totals"]["walking_collision_samples"] == 0
+    # the feet stand on faces: expected contacts exist, so the classes are really measured
+    assert out["totals"]["contacts"]["foot_structure"]["expected_steps"] > 0
     assert out["totals"]["walking_max_foot_error_mm"] < 2.0
     assert out["totals"]["walking_time_s"] > 0.0
     with pytest.raises(ValueError, match="walking must be 'physical' or 'kinematic'"):
@@ -190,8 +206,11 @@ def test_a_non_executable_move_stops_and_leaves_the_structure(
     after = task.initial.apply(failing.moves[0])
     rows = out["final"]["structure"]
     assert [r["cell"] for r in rows] == [list(c) for c in after.cells]  # move 0 done, move 1 not
-    assert max(r["pos_error_m"] for r in rows) < 1e-6
-    assert max(r["angle_error_deg"] for r in rows) < 1e-3
+    moved = failing.moves[0].module
+    # the carried module rests where the arm docked it (measured), every other one is untouched
+    assert max(r["pos_error_m"] for r in rows if r["id"] != moved) < 1e-6
+    assert max(r["angle_error_deg"] for r in rows if r["id"] != moved) < 1e-3
+    assert 0.0 < next(r["pos_error_m"] for r in rows if r["id"] == moved) <= 2e-3
     assert video.stat().st_size > 1000
 
 

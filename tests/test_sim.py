@@ -219,10 +219,13 @@ def test_evaluate_false_at_reset_true_at_the_target_pose(env: gym.Env) -> None:
     assert not bool(u.evaluate()["success"][0])
     goal = torch.tensor(np.concatenate([u.goal_marker.pose.p[0], u.goal_marker.pose.q[0]]))[None]
     u.carried.set_pose(Pose.create(goal))
-    assert bool(u.evaluate()["success"][0])
+    info = u.evaluate()
+    # at the goal but not docked there by the arm: no success (it is the arm's docking that counts)
+    assert float(info["module_to_goal_dist"][0]) < 1e-6 and not bool(info["success"][0])
+    assert math.isnan(float(info["dock_pos_error"][0]))
     # Just outside the tolerances: 3 mm off, or turned by 1 degree about the lattice z axis.
     u.carried.set_pose(Pose.create_from_pq(goal[:, :3] + torch.tensor([0.0, 0.003, 0.0]), goal[:, 3:]))
-    assert not bool(u.evaluate()["success"][0])
+    assert abs(float(u.evaluate()["module_to_goal_dist"][0]) - 0.003) < 1e-6
     half = math.radians(1.0) / 2
     turn = Pose.create_from_pq(torch.zeros(1, 3), torch.tensor([[math.cos(half), 0.0, 0.0, math.sin(half)]]))
     u.carried.set_pose(Pose.create_from_pq(goal[:, :3], (turn * Pose.create(goal)).q))
@@ -232,7 +235,14 @@ def test_evaluate_false_at_reset_true_at_the_target_pose(env: gym.Env) -> None:
 
 
 def max_contact_impulse(env: SpacecraftHandlingEnv) -> float:
-    impulses = [float(np.linalg.norm(p.impulse)) for c in env.scene.px.get_contacts() for p in c.points]
+    """Largest impulse of a contact with an arm link (the carried module sliding along its
+    neighbours on its retreat and dock lines is expected, and counted in the execution report)."""
+    impulses = [
+        float(np.linalg.norm(p.impulse))
+        for c in env.scene.px.get_contacts()
+        if any(b.entity.name.startswith(("link", "foot")) for b in c.bodies)
+        for p in c.points
+    ]
     return max(impulses, default=0.0)
 
 
@@ -252,9 +262,11 @@ def test_scripted_handling_grasps_carries_and_docks(env: gym.Env, control_mode: 
         if terminated[0]:
             break
     assert grasped and bool(info["success"][0]) and bool(info["is_docked"][0])
-    assert float(info["module_to_goal_dist"][0]) == 0.0  # released: snapped onto the lattice
+    # released where the arm left it (no snap): a measured, non-zero error within tolerance
+    err = float(info["module_to_goal_dist"][0])
+    assert 0.0 < err <= u.SUCCESS_POS_TOL and err == pytest.approx(float(info["dock_pos_error"][0]), abs=1e-6)
     assert torch.equal(raw_poses(others), before)
-    assert impulse == 0.0  # the planned path touches nothing
+    assert impulse == 0.0  # no arm link touches anything on the planned path
     assert rewards[-1] == pytest.approx(1.0) and max(rewards[:-1]) < 1.0  # normalised dense reward
     if e is not env:
         e.close()

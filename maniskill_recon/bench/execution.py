@@ -26,6 +26,7 @@ from typing import Any
 
 from maniskill_recon.assets import bundled_task
 from maniskill_recon.bench.provenance import provenance, write_tables
+from maniskill_recon.contacts import CLASSES, merge
 from maniskill_recon.model.checker import check_plan
 from maniskill_recon.model.files import plan_to_dict
 from maniskill_recon.model.task import Plan, Task
@@ -51,10 +52,16 @@ COLUMNS = [
     "wall_time_s",
     "sim_to_wall",
     "max_tracking_error_rad",
+    "max_path_deviation_mm",
     "contact_steps",
+    *[f"contacts.{c}" for c in CLASSES],
+    "expected_contact_steps",
     "walk_contact_steps",
     "walk_max_tracking_error_rad",
+    "walk_max_path_deviation_mm",
     "max_impulse",
+    "dock_pos_error_mm",
+    "dock_angle_error_deg",
     "pos_error_mm",
     "angle_error_deg",
     "reason",
@@ -80,11 +87,18 @@ def _plan_row(task: Task, name: str, time_limit: float, seed: int) -> tuple[dict
     return row, p
 
 
+def _contact_columns(tally: dict[str, dict[str, float]]) -> dict[str, Any]:
+    """Unexpected contact steps per class, and all expected ones."""
+    cols: dict[str, Any] = {f"contacts.{c}": tally[c]["steps"] for c in CLASSES}
+    cols["expected_contact_steps"] = sum(t["expected_steps"] for t in tally.values())
+    return cols
+
+
 def _exec_rows(report: dict[str, Any], per_move: bool = True) -> list[dict[str, Any]]:
     rows = []
     for m in report["moves"]:
         walk = m.get("walk", {})
-        contacts = m.get("structure_contacts", {})
+        tally = merge([t for t in (m.get("contacts"), walk.get("contacts")) if t])
         rows.append(
             dict(
                 row=f"move {m['index']}",
@@ -92,15 +106,20 @@ def _exec_rows(report: dict[str, Any], per_move: bool = True) -> list[dict[str, 
                 moves=1,
                 success=m["success"],
                 walking_steps=walk.get("steps"),
-                walk_contact_steps=walk.get("contact_steps"),
+                walk_contact_steps=walk.get("unexpected_contact_steps"),
                 walk_max_tracking_error_rad=walk.get("max_tracking_error_rad"),
+                walk_max_path_deviation_mm=walk.get("max_path_deviation_mm"),
+                max_path_deviation_mm=m.get("max_path_deviation_mm"),
+                **_contact_columns(tally),
+                dock_pos_error_mm=m.get("dock_pos_error_mm"),
+                dock_angle_error_deg=m.get("dock_angle_error_deg"),
                 arm_path_m=m.get("foot_b_path_m"),
                 joint_travel_rad=m.get("joint_travel_rad"),
                 sim_time_s=m.get("sim_time_s"),
                 wall_time_s=m.get("wall_time_s"),
                 max_tracking_error_rad=m.get("max_tracking_error_rad"),
-                contact_steps=contacts.get("steps"),
-                max_impulse=contacts.get("max_impulse"),
+                contact_steps=m.get("unexpected_contact_steps"),
+                max_impulse=max((t["max_impulse"] for t in tally.values()), default=None),
                 pos_error_mm=None if "module_pos_error_m" not in m else m["module_pos_error_m"] * 1e3,
                 angle_error_deg=m.get("module_angle_error_deg"),
                 reason=m.get("reason"),
@@ -128,9 +147,13 @@ def _exec_rows(report: dict[str, Any], per_move: bool = True) -> list[dict[str, 
             wall_time_s=tot["wall_time_s"],
             sim_to_wall=tot["sim_to_wall"],
             max_tracking_error_rad=mx("max_tracking_error_rad"),
-            contact_steps=sum(r["contact_steps"] or 0 for r in done),
+            contact_steps=tot["carry_contact_steps"],
+            **_contact_columns(tot["contacts"]),
             walk_contact_steps=tot["walking_contact_steps"],
             walk_max_tracking_error_rad=tot["walking_max_tracking_error_rad"],
+            max_path_deviation_mm=tot["max_path_deviation_mm"],
+            dock_pos_error_mm=tot["dock_pos_error_mm"]["max"],
+            dock_angle_error_deg=tot["dock_angle_error_deg"]["max"],
             max_impulse=mx("max_impulse"),
             pos_error_mm=fin["max_pos_error_m"] * 1e3,
             angle_error_deg=fin["max_angle_error_deg"],
@@ -192,8 +215,14 @@ def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
         "the arm_aware plan executed in SAPIEN with every carry and walking swing simulated "
         "(pd_joint_pos_vel; walk_* columns: the walk before the carry); a task's last row runs the same "
         "plan with the walks planned but not simulated. arm_path_m is foot_b's path length in the carry; "
-        "contact_steps count control steps with a link touching a structure module; sim_to_wall = "
-        "simulated / wall-clock time (one process, CPU physx)."
+        "the carried module is a dynamic body of its type's mass (assets/modules/module_masses.json) held "
+        "by a spring latch; contact_steps / walk_contact_steps count control steps with an unexpected "
+        "contact (any class) in the carry / the walk before it; contacts.<class>: unexpected contact "
+        "steps of that class (carry and walk); expected_contact_steps: feet on their faces and the "
+        "carried module on its retreat/dock line; dock_*: the docking error measured before the latch "
+        "to the structure (total row: the maximum over the moves); max_path_deviation_mm: foot_b's "
+        "largest distance from its planned path (a move fails above 10 mm, the planner's clearance); "
+        "sim_to_wall = simulated / wall-clock time (one process, CPU physx)."
     )
     extra = {
         "execution": reports,

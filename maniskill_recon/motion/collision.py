@@ -63,7 +63,7 @@ def segment_box_distance(a: np.ndarray, b: np.ndarray, half: float | np.ndarray)
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     h = np.broadcast_to(np.asarray(half, dtype=float), (3,))
     d = b - a
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         cross = np.concatenate([(h - a) / d, (-h - a) / d], axis=-1)  # slab-plane crossings (..., 6)
     cross = np.clip(np.where(np.isfinite(cross), cross, 0.0), 0.0, 1.0)
     ends = np.broadcast_to(np.array([0.0, 1.0]), (*cross.shape[:-1], 2))

@@ -28,7 +28,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, ik
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch, ik
 from maniskill_recon.model import Configuration
 from maniskill_recon.motion import chain_clearance, chain_collides, joint_positions, quintic, quintic_eval
 from maniskill_recon.motion.collision import swept_samples
@@ -52,6 +52,10 @@ REROOT_TOL_M = 1e-6
 SWING_CLEARANCE_M = 0.03
 #: Margin of foot_b's end (exact sphere-box and segment-box distances) against the cubes.
 FOOT_B_MARGIN_M = PLANNING_CLEARANCE_M
+#: foot_b may touch the module it stands on at a swing's end only this close to where it stands
+#: (its plate's tile spheres reach 7 cm into the face there; the lift and landing lines run along
+#: the normal).
+FOOT_END_WINDOW_M = 0.1
 #: Joint distance from a swing's lifted ends within which RRT-Connect asks no extra clearance.
 END_ZONE_RAD = 0.3
 #: ``collides(qs)``: ``(N, 5)`` postures -> ``(N,)`` bools.
@@ -59,7 +63,7 @@ Collides = Callable[[np.ndarray], np.ndarray]
 #: Swing ends (the direct swings' best) handed to RRT-Connect when every direct swing touches.
 RRT_ENDS = 3
 #: Detours (A* without a step whose swing touches something) tried in one walk.
-MAX_DETOURS = 4
+MAX_DETOURS = 8
 #: Control steps holding the last target at the end of a simulated swing (the PD loop settles).
 SETTLE_STEPS = 10
 
@@ -123,15 +127,21 @@ def reroot(q: np.ndarray, root: np.ndarray, new_root: np.ndarray) -> np.ndarray:
 
 
 def lift(q: np.ndarray, height: float = L) -> np.ndarray:
-    """Joint samples lifting foot_b (at ``fk(q)``) straight off its face by ``height`` along its
-    normal, on ``q``'s IK branch (``q`` clipped into the joint limits); just ``q`` when the line
-    leaves the reachable set."""
+    """Joint samples lifting foot_b (at ``fk(q)``) straight off its face along its normal, on
+    ``q``'s IK branch (``q`` clipped into the joint limits): by ``height``, or where that line
+    leaves the reachable set by the largest ninth of it that stays in reach; just ``q`` when even
+    a ninth does not (a swing then starts sideways, dragging the plate over its face, which the
+    collision model refuses away from the face)."""
     # a measured roll joint may sit a hair beyond +-pi, where the nearest IK branch is the other one
     q = np.clip(q, *np.asarray(JOINT_LIMITS_RAD).T)
     T = fk(q)
-    try:
-        line = dense_line(T, translated(T, height * T[:3, 2]), q)
-    except ValueError:
+    for k in range(9, 0, -1):
+        try:
+            line = dense_line(T, translated(T, height * k / 9 * T[:3, 2]), q)
+            break
+        except ValueError:
+            continue
+    else:
         return q[None]
     if np.abs(line[0] - q).max() > 1e-6:
         raise WalkError(f"the lift line starts on another IK branch than {np.round(q, 4).tolist()}")
@@ -188,17 +198,36 @@ class ArmModel:
     root: np.ndarray
     cubes: np.ndarray
     foot_cubes: np.ndarray
+    #: ``(cube centre, foot_b position)`` of each end: foot_b stands on that cube there.
+    ends: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
 
     @classmethod
     def for_swing(cls, root: np.ndarray, cubes: np.ndarray, ends: Sequence[np.ndarray]) -> ArmModel:
         """The model of a swing between the postures ``ends`` (its first and last samples)."""
         keep = np.ones(len(cubes), dtype=bool)
+        on = []
         for q in ends:
             F = root @ fk(q)
             # the cube whose face foot_b is docked on (a measured posture is a hair off the face)
             under = F[:3, 3] - F[:3, 2] * (L / 2)
-            keep &= np.linalg.norm(cubes - under, axis=1) > L / 4
-        return cls(root, cubes, cubes[keep])
+            mine = np.linalg.norm(cubes - under, axis=1) <= L / 4
+            keep &= ~mine
+            on += [(cubes[k], F[:3, 3]) for k in np.nonzero(mine)[0]]
+        return cls(root, cubes, cubes[keep], tuple(on))
+
+    def foot_clearance(self, qs: np.ndarray) -> np.ndarray:
+        """``(N,)`` foot_b's end against the cubes: every cube but the ones it stands on at the
+        ends, and those too wherever foot_b is more than :data:`FOOT_END_WINDOW_M` from where it
+        stood on them (a swing must not sweep the plate through its own face's module)."""
+        d = foot_b_clearance(self.root, qs, self.foot_cubes)
+        if not self.ends:
+            return d
+        feet = (self.root @ fk_batch(np.atleast_2d(qs)))[:, :3, 3]
+        for cube, foot in self.ends:
+            away = np.linalg.norm(feet - foot, axis=1) > FOOT_END_WINDOW_M
+            if away.any():
+                d[away] = np.minimum(d[away], foot_b_clearance(self.root, qs[away], cube[None]))
+        return d
 
     def clearance(self, qs: np.ndarray) -> np.ndarray:
         """``(N,)`` smallest clearance beyond the model's margins (negative: a collision)."""
@@ -206,7 +235,7 @@ class ArmModel:
             [
                 chain_clearance(self.root, qs, self.cubes) - COLLISION_MARGIN_M,
                 self_clearance(qs) - SELF_GAP_M,
-                foot_b_clearance(self.root, qs, self.foot_cubes) - FOOT_B_MARGIN_M,
+                self.foot_clearance(qs) - FOOT_B_MARGIN_M,
             ]
         )
 
@@ -221,7 +250,7 @@ class ArmModel:
         def blocked(qs: np.ndarray) -> bool:
             if bool((chain_clearance(self.root, qs, self.cubes) < COLLISION_MARGIN_M + clearance).any()):
                 return True
-            if bool((foot_b_clearance(self.root, qs, self.foot_cubes) < FOOT_B_MARGIN_M + clearance).any()):
+            if bool((self.foot_clearance(qs) < FOOT_B_MARGIN_M + clearance).any()):
                 return True
             return bool((self_clearance(qs) < SELF_GAP_M + clearance).any())
 
@@ -313,7 +342,7 @@ def account(
     stats["joint_travel_rad"] += float(np.abs(np.diff(swing.samples, axis=0)).sum())
     structure = np.minimum(
         chain_clearance(root, inner, cubes) - COLLISION_MARGIN_M,
-        foot_b_clearance(root, inner, model.foot_cubes) - FOOT_B_MARGIN_M,
+        model.foot_clearance(inner) - FOOT_B_MARGIN_M,
     )
     stats["collision_samples"] += int((structure < 0.0).sum())
     stats["self_collision_samples"] += int(self_collides(inner).sum())

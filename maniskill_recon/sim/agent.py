@@ -54,9 +54,11 @@ class Walker5(BaseAgent):
     keyframes = dict(rest=Keyframe(qpos=np.zeros(5), pose=sapien.Pose()))
 
     arm_joint_names: tuple[str, ...] = JOINT_NAMES
-    #: Roll joints j1/j5 move little inertia; pitch joints j2..j4 carry the long lever arms.
-    arm_stiffness: tuple[float, ...] = (2.0e3, 1.0e4, 1.0e4, 1.0e4, 2.0e3)
-    arm_damping: tuple[float, ...] = (2.0e2, 1.0e3, 1.0e3, 1.0e3, 2.0e2)
+    #: Roll joints j1/j5 move little inertia; pitch joints j2..j4 carry the long lever arms. Stiff
+    #: enough that foot_b stays within a few millimetres of its path with a carried module (the
+    #: effort limits still bound the torques).
+    arm_stiffness: tuple[float, ...] = (2.0e4, 1.0e5, 1.0e5, 1.0e5, 2.0e4)
+    arm_damping: tuple[float, ...] = (6.3e2, 3.2e3, 3.2e3, 3.2e3, 6.3e2)
     arm_force_limit: tuple[float, ...] = JOINT_EFFORT_NM
     #: Largest target step of ``pd_joint_delta_pos`` (rad per control step): at 20 Hz this is the
     #: actuators' 0.5 rad/s.

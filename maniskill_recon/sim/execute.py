@@ -33,9 +33,9 @@ from __future__ import annotations
 import gc
 import math
 import os
-import re
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -43,19 +43,24 @@ import gymnasium as gym
 import numpy as np
 
 import maniskill_recon.sim  # noqa: F401  (registers walker5 and the two task envs)
-from maniskill_recon.kinematics import fk
+from maniskill_recon import contacts
+from maniskill_recon.kinematics import fk, fk_batch
 from maniskill_recon.model import Configuration, Plan, Task
 from maniskill_recon.model.files import write_json_atomic
 from maniskill_recon.model.orientation import ROTATION_MATRICES
+from maniskill_recon.motion.collision import point_segment_distance
 from maniskill_recon.motion.feasibility import executable
-from maniskill_recon.motion.handling import HandlingSetup, L, pose_matrix
-from maniskill_recon.motion.surface_map import SurfaceMap
+from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L, pose_matrix
+from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M, SurfaceMap
 from maniskill_recon.motion.walking import Run, Swing, WalkError, account, new_stats, plan_swing, walk
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
 
 ENV_ID, WALK_ENV_ID = "SpacecraftHandling-v1", "SpacecraftWalkStep-v1"
 POS_TOL_M = SpacecraftStructureEnv.SUCCESS_POS_TOL
 ANGLE_TOL_DEG = math.degrees(SpacecraftStructureEnv.SUCCESS_ANGLE_TOL)
+#: A tracked motion fails its move when foot_b leaves its planned path by more than the planner's
+#: clearance (the margin every planned path keeps from the structure).
+PATH_TOL_MM = PLANNING_CLEARANCE_M * 1e3
 #: Render every this many control steps (20 Hz -> 4 video frames per simulated second).
 VIDEO_EVERY = 5
 
@@ -65,38 +70,37 @@ def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return math.degrees(math.acos(float(np.clip(c, -1.0, 1.0))))
 
 
-def _is_module(name: str) -> bool:
-    # ManiSkill prefixes the actors of sub-scene i with "scene-i_"; the arm's links keep their names
-    return re.fullmatch(r"(scene-\d+_)?module_\d+", name) is not None
+def module_under(config: Configuration, face: np.ndarray) -> str | None:
+    """Name of the module whose face the foot frame ``face`` (4x4, world) sits on, if any."""
+    cell = tuple(int(v) for v in np.round((face[:3, 3] - face[:3, 2] * (L / 2)) / L))
+    n = config.occupant().get(cell)
+    return None if n is None else f"module_{config.ids[n]}"
 
 
-def _contact_impulse(scene: Any) -> float:
-    """Largest contact impulse between an arm link and a structure module this step."""
-    worst = 0.0
-    for c in scene.px.get_contacts():
-        names = [b.entity.name for b in c.bodies]
-        if sum(_is_module(n) for n in names) == 1:
-            worst = max(worst, max((float(np.linalg.norm(p.impulse)) for p in c.points), default=0.0))
-    return worst
+#: ``context(env) -> (carried name, carried window, feet_on)`` for :func:`step_contacts`.
+Context = Callable[[Any], tuple[str | None, bool, dict[str, set[str]]]]
 
 
 def _track(
-    env: gym.Env, targets: np.ndarray, frames: list | None, until_success: bool = True
+    env: gym.Env, targets: np.ndarray, frames: list | None, context: Context, until_success: bool = True
 ) -> dict[str, Any]:
     """Send ``targets`` (``pd_joint_pos_vel`` rows) until they end (or, ``until_success``, the
-    episode terminates); measure joint tracking, contacts of the links with the structure and
-    foot_b's path."""
+    episode terminates); measure joint tracking, foot_b's deviation from its planned path (the
+    forward kinematics of the targets), every contact by class and foot_b's path length."""
     u = env.unwrapped
-    track = impulse = foot_path = 0.0
-    contact_steps = steps = 0
+    track = deviation = foot_path = 0.0
+    tally = contacts.new_tally()
+    steps = 0
+    root = u.agent.foot_a.pose.to_transformation_matrix()[0].numpy().astype(float)
+    planned = root @ fk_batch(targets[:, :5].astype(float))
     foot = u.agent.foot_b.pose.p[0].numpy().astype(float)
     info: dict = {}
     for steps, a in enumerate(targets.astype(np.float32), start=1):
         _, _, terminated, _, info = env.step(a)
         track = max(track, float(np.abs(u.agent.robot.get_qpos()[0].numpy() - a[:5]).max()))
-        hit = _contact_impulse(u.scene)
-        impulse, contact_steps = max(impulse, hit), contact_steps + (hit > 0.0)
+        contacts.add(tally, contacts.step_contacts(u.scene, *context(u)))
         p = u.agent.foot_b.pose.p[0].numpy().astype(float)
+        deviation = max(deviation, _path_distance(p, planned[:, :3, 3], steps - 1))
         foot_path, foot = foot_path + float(np.linalg.norm(p - foot)), p
         if frames is not None and steps % VIDEO_EVERY == 1:
             frames.append(np.asarray(env.render()[0].cpu().numpy(), dtype=np.uint8))
@@ -106,12 +110,46 @@ def _track(
         steps=steps,
         sim_time_s=steps / u.CONTROL_FREQ,
         max_tracking_error_rad=track,
-        structure_contacts=dict(steps=contact_steps, max_impulse=impulse),
+        max_path_deviation_mm=deviation * 1e3,
+        contacts=tally,
+        unexpected_contact_steps=contacts.unexpected_steps(tally),
         foot_b_path_m=foot_path,
         joint_travel_rad=float(np.abs(np.diff(targets[:steps, :5], axis=0)).sum()),
         q_end=u.agent.robot.get_qpos()[0].numpy().astype(float),
         info=info,
     )
+
+
+#: Planned samples either side of the current one searched for the nearest point of the path.
+PATH_WINDOW = 40
+
+
+def _path_distance(p: np.ndarray, path: np.ndarray, k: int) -> float:
+    """Distance from ``p`` to the planned polyline ``path`` (``(N, 3)``) near sample ``k``: how far
+    the foot is off its path (a lag along the path is no deviation from it)."""
+    lo, hi = max(0, k - PATH_WINDOW), min(len(path), k + PATH_WINDOW + 1)
+    a, b = path[lo : hi - 1], path[lo + 1 : hi]
+    if len(a) == 0:
+        return float(np.linalg.norm(p - path[k]))
+    moving = np.linalg.norm(b - a, axis=1) > 1e-12
+    d = [np.linalg.norm(path[lo:hi] - p, axis=1).min()]
+    if moving.any():
+        d.append(point_segment_distance(p, a[moving], b[moving]).min())
+    return float(min(d))
+
+
+def _motion_error(res: dict[str, Any]) -> str | None:
+    """Why a tracked motion fails its move: an unexpected contact, or foot_b farther from its
+    planned path than the planner's clearance."""
+    if res["unexpected_contact_steps"] > 0:
+        hit = {c: int(t["steps"]) for c, t in res["contacts"].items() if t["steps"]}
+        return "unexpected contact: " + ", ".join(f"contacts.{c} in {n} steps" for c, n in hit.items())
+    if res["max_path_deviation_mm"] > PATH_TOL_MM:
+        return (
+            f"tracking: foot_b left its planned path by {res['max_path_deviation_mm']:.1f} mm "
+            f"(the planner's clearance is {PATH_TOL_MM:.0f} mm)"
+        )
+    return None
 
 
 def _make(env_id: str, frames: list | None, **kwargs: Any) -> gym.Env:
@@ -135,12 +173,23 @@ def _carry(task: Task, config: Configuration, setup: HandlingSetup, frames: list
         u = env.unwrapped
         env.reset(seed=0)
         assert (u.setup.base, u.setup.grasp_face, u.setup.roll) == (setup.base, setup.grasp_face, setup.roll)
-        res = _track(env, setup.joint_targets(1.0 / u.CONTROL_FREQ, velocities=True), frames)
+        carried = f"module_{setup.move.module}"
+        ends = (u.carried.pose.p[0].numpy().astype(float), setup.goal_pose[:3, 3])
+        feet = {"foot_a": {module_under(config, setup.base_pose)}}
+
+        def context(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
+            p = env_u.carried.pose.p[0].numpy()
+            # on the retreat or dock line (a slide along the neighbours' faces), with the window
+            return carried, min(float(np.linalg.norm(p - e)) for e in ends) <= L + DOCK_WINDOW_M, feet
+
+        res = _track(env, setup.joint_targets(1.0 / u.CONTROL_FREQ, velocities=True), frames, context)
         info = res.pop("info")
         res.pop("steps")
         return dict(
             res,
             docked=bool(info["is_docked"][0]) and bool(info["success"][0]),
+            dock_pos_error_mm=float(info["dock_pos_error"][0]) * 1e3,
+            dock_angle_error_deg=math.degrees(float(info["dock_angle_error"][0])),
             module_pos_error_m=float(info["module_to_goal_dist"][0]),
             module_angle_error_deg=math.degrees(float(info["module_to_goal_angle"][0])),
             poses=[a.pose.to_transformation_matrix()[0].numpy().astype(float) for a in u.modules],
@@ -166,8 +215,21 @@ def _swing_runner(task: Task, config: Configuration, frames: list | None) -> Run
         try:
             u = env.unwrapped
             env.reset(seed=0)
+            start = root @ fk(q0)
+            stand, lift_from = module_under(config, root), module_under(config, start)
+            land_on = module_under(config, target) if dock else None
+
+            def context(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
+                p = env_u.agent.foot_b.pose.p[0].numpy()
+                near = {
+                    m
+                    for m, T in ((lift_from, start), (land_on, target))
+                    if m is not None and float(np.linalg.norm(p - T[:3, 3])) <= DOCK_WINDOW_M
+                }
+                return None, False, {"foot_a": {stand}, "foot_b": near}
+
             # the whole swing and its settling: the next episode starts where this one planned to end
-            res = _track(env, swing.targets(1.0 / u.CONTROL_FREQ), frames, until_success=False)
+            res = _track(env, swing.targets(1.0 / u.CONTROL_FREQ), frames, context, until_success=False)
         finally:
             env.close()
         info = res.pop("info")
@@ -176,6 +238,9 @@ def _swing_runner(task: Task, config: Configuration, frames: list | None) -> Run
             foot_pos_error_m=float(info["foot_to_target_dist"][0]),
             foot_angle_error_deg=math.degrees(float(info["foot_to_target_angle"][0])),
         )
+        why = _motion_error(res)
+        if why is not None:
+            raise WalkError(why)
         if not bool(info["success"][0]):
             raise WalkError(
                 f"foot_b ended {res['foot_pos_error_m'] * 1e3:.2f} mm, "
@@ -189,10 +254,12 @@ def _swing_runner(task: Task, config: Configuration, frames: list | None) -> Run
 def _summarise_walk(stats: dict[str, Any]) -> None:
     """Totals of a walk's simulated swings, in place."""
     ph = stats["physics"]
+    tally = contacts.merge([p["contacts"] for p in ph])
     stats.update(
         sim_time_s=sum(p["sim_time_s"] for p in ph),
-        contact_steps=sum(p["structure_contacts"]["steps"] for p in ph),
-        max_impulse=max((p["structure_contacts"]["max_impulse"] for p in ph), default=0.0),
+        contacts=tally,
+        unexpected_contact_steps=contacts.unexpected_steps(tally),
+        max_path_deviation_mm=max((p["max_path_deviation_mm"] for p in ph), default=0.0),
         max_tracking_error_rad=max((p["max_tracking_error_rad"] for p in ph), default=0.0),
         max_foot_error_mm=max((p["foot_pos_error_m"] * 1e3 for p in ph), default=0.0),
         max_foot_angle_error_deg=max((p["foot_angle_error_deg"] for p in ph), default=0.0),
@@ -243,6 +310,13 @@ def _final_errors(task: Task, config: Configuration, poses: dict[int, np.ndarray
         modules=rows,
         structure=structure,
     )
+
+
+def _spread(values: list[float]) -> dict[str, float | None]:
+    """Median and maximum (None when empty)."""
+    if not values:
+        return dict(median=None, max=None)
+    return dict(median=float(np.median(values)), max=float(np.max(values)))
 
 
 def _write_video(path: str | os.PathLike[str], frames: list[np.ndarray]) -> None:
@@ -343,6 +417,10 @@ def _execute_plan(
         row["wall_time_s"] = time.perf_counter() - t0
         for mid, T in zip(config.ids, res["poses"], strict=True):
             poses[mid] = T
+        why = _motion_error(res)
+        if why is not None:
+            failed, row["reason"] = (n, why), why
+            break
         if not res["docked"]:
             reason = (
                 f"module {move.module} not docked: {res['module_pos_error_m'] * 1e3:.2f} mm, "
@@ -375,7 +453,18 @@ def _execute_plan(
             sim_to_wall=sim_time / wall if wall > 0 else None,
             walking_steps=sum(w["steps"] for w in walks),
             walking_time_s=sum(w["sim_time_s"] for w in walks),
-            walking_contact_steps=sum(w["contact_steps"] for w in walks),
+            walking_contact_steps=sum(w["unexpected_contact_steps"] for w in walks),
+            carry_contact_steps=sum(m.get("unexpected_contact_steps", 0) for m in moves),
+            contacts=contacts.merge(
+                [m["contacts"] for m in moves if "contacts" in m] + [w["contacts"] for w in walks]
+            ),
+            max_path_deviation_mm=max(
+                [m.get("max_path_deviation_mm", 0.0) for m in moves]
+                + [w.get("max_path_deviation_mm", 0.0) for w in walks],
+                default=0.0,
+            ),
+            dock_pos_error_mm=_spread([m["dock_pos_error_mm"] for m in moves if m.get("success")]),
+            dock_angle_error_deg=_spread([m["dock_angle_error_deg"] for m in moves if m.get("success")]),
             walking_collision_samples=sum(w["collision_samples"] for w in walks),
             walking_self_collision_samples=sum(w["self_collision_samples"] for w in walks),
             walking_max_tracking_error_rad=max((w["max_tracking_error_rad"] for w in walks), default=0.0),

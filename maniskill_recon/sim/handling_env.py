@@ -14,6 +14,7 @@ import os
 from typing import Any
 
 import numpy as np
+import sapien
 import torch
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Pose
@@ -50,14 +51,19 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
     default: the bundled 16-module ``default16``) floats in zero gravity. The walker5 arm stands
     with foot_a docked on a free face of it. It must dock foot_b on the grasp face of one module,
     carry the module out of its cell and dock it at the destination of one high-level ``Move``
-    (default: the first move of the ``best`` plan). Modules are kinematic actors: the structure
-    is rigid and cannot drift. The latch is automatic: once foot_b is within ``LATCH_POS_TOL`` /
-    ``LATCH_ANGLE_TOL`` of the grasp face (any of its 4 rolls) the module is attached at the ideal
-    docked relative pose and follows foot_b after every physics step (a kinematic attach: no drive,
-    so nothing is created after GPU initialisation). At its target (success tolerance) it is
-    released, snapped onto its exact lattice pose. The links collide with the structure; foot
-    plates and the carried module have no contacts with modules or the arm (``*_GROUPS``). The
-    latch state is not part of ``get_state()``. ``env.setup.joint_targets(dt)`` is a scripted
+    (default: the first move of the ``best`` plan). The structure's modules are kinematic (rigid,
+    world-fixed). On the CPU backend the carried module is a dynamic rigid body of its type's mass
+    and inertia (``assets/modules/module_masses.json``): kinematic, as part of the structure, until
+    foot_b is on its grasp face (within ``DYNAMIC_LATCH_POS_TOL`` / ``LATCH_ANGLE_TOL``, any of its
+    4 rolls); then a stiff spring drive latches it to foot_b at the relative pose measured at that
+    moment, and the arm's PD controllers carry it. Once it rests within the success tolerance of
+    its target, the docking error is recorded (``dock_pos_error`` / ``dock_angle_error``) and the
+    module is fixed to the structure where it is (kinematic again, no snap). Its collision box is
+    ``CARRIED_SHAPE_INSET_M`` smaller than the lattice cube and frictionless (play between flush
+    neighbours). On ``physx_cuda`` no drive can be created after initialisation, so there the module
+    is attached kinematically (set to foot_b's pose every substep) and snapped onto its target at
+    the release. Collision groups: ``SpacecraftStructureEnv``. The latch state is not part of
+    ``get_state()``. ``env.setup.joint_targets(dt)`` is a scripted
     solution (use it with ``control_mode="pd_joint_pos_vel"`` and ``velocities=True`` for the
     closest tracking; the agent's default mode is ``pd_joint_delta_pos``).
 
@@ -66,7 +72,8 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
       face) plus Gaussian joint noise of std ``robot_init_qpos_noise`` (default 0.02 rad).
 
     **Success Conditions:**
-    - the carried module is within 2 mm (position) and 0.5 deg (rotation) of its target pose.
+    - the arm brought the carried module to rest within 2 mm (position) and 0.5 deg (rotation)
+      of its target pose (measured before the module is fixed to the structure).
 
     **Backends:** ``sim_backend="physx_cpu"`` is the default. On ``physx_cuda`` (several envs)
     all bodies must exist before GPU initialisation: the modules, the goal marker and the arm are
@@ -76,6 +83,16 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
 
     LATCH_POS_TOL = 5e-3
     LATCH_ANGLE_TOL = math.radians(2.0)
+    #: The dynamic latch holds the module where foot_b meets it, so foot_b must be on the face: a
+    #: latch taken short of it would press the module into its neighbours for the rest of the way.
+    DYNAMIC_LATCH_POS_TOL = 5e-4
+    #: The latch: a 6-DOF spring-damper drive between foot_b and the module (linear N/m, N s/m;
+    #: angular N m/rad, N m s/rad), stiff enough to hold the heaviest module within a millimetre.
+    LATCH_STIFFNESS, LATCH_DAMPING = 1.0e6, 2.0e4
+    LATCH_ANGULAR_STIFFNESS, LATCH_ANGULAR_DAMPING = 1.0e6, 2.0e4
+    #: The carried module counts as at rest (ready for the latch to the structure) below these.
+    REST_SPEED = 2e-3
+    REST_ANGULAR_SPEED = 0.01
     MAX_REWARD = 4.0
 
     def __init__(
@@ -95,6 +112,8 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
             move = Move.from_dict(move)
         self.setup = plan_handling(self.task.initial, move, base_face)
         self.base_pose, self.carried_index = self.setup.base_pose, self.setup.module_index
+        # drives cannot be created after GPU initialisation: the GPU path attaches kinematically
+        self.dynamic_payload = kwargs.get("sim_backend", "physx_cpu") in ("physx_cpu", "cpu")
         super().__init__(*args, robot_uids=robot_uids, robot_init_qpos_noise=robot_init_qpos_noise, **kwargs)
 
     def _view_points(self) -> np.ndarray:
@@ -114,6 +133,9 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         self._module_in_foot = self._tensor(np.stack([raw_pose(T) for T in s.module_in_foot]))
         self._grasped = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self._docked = torch.zeros_like(self._grasped)
+        self._dock_pos_err = torch.full((self.num_envs,), torch.nan, device=self.device)
+        self._dock_ang_err = torch.full_like(self._dock_pos_err, torch.nan)
+        self._drive = None
         self._roll = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
@@ -121,8 +143,13 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
             b = len(env_idx)
             self._reset_structure_and_arm(b, self.setup.init_qpos)
             self.goal_marker.set_pose(Pose.create(self._goal.repeat(b, 1)))
+            if self.dynamic_payload:
+                self._unlatch()
+                self.carried._bodies[0].kinematic = True  # part of the structure until grasped
             self._grasped[env_idx] = False
             self._docked[env_idx] = False
+            self._dock_pos_err[env_idx] = torch.nan
+            self._dock_ang_err[env_idx] = torch.nan
 
     # -- grasp / carry ------------------------------------------------------------------------
     def _foot_errors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -138,15 +165,45 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         return dist, angle, roll
 
     def _carry(self) -> None:
-        """Put the latched module at foot_b's pose times the docked relative pose."""
-        if not bool(self._grasped.any()):
+        """Kinematic payload only: put the latched module at foot_b's pose times the docked
+        relative pose."""
+        if self.dynamic_payload or not bool(self._grasped.any()):
             return
         attached = compose_raw_poses(self.agent.foot_b.pose.raw_pose, self._module_in_foot[self._roll])
         self.carried.set_pose(
             Pose.create(torch.where(self._grasped[:, None], attached, self.carried.pose.raw_pose))
         )
 
+    def _latch(self) -> None:
+        """Dynamic payload: the module becomes a free body, and a stiff drive holds it at its pose
+        relative to foot_b *as measured now* (no jump onto an ideal pose)."""
+        foot, body = self.agent.foot_b._bodies[0], self.carried._bodies[0]
+        body.kinematic = False
+        in_module = body.entity_pose.inv() * foot.entity_pose
+        drive = self.scene.sub_scenes[0].create_drive(foot, sapien.Pose(), body, in_module)
+        for set_axis in (drive.set_drive_property_x, drive.set_drive_property_y, drive.set_drive_property_z):
+            set_axis(self.LATCH_STIFFNESS, self.LATCH_DAMPING)
+        drive.set_drive_property_slerp(self.LATCH_ANGULAR_STIFFNESS, self.LATCH_ANGULAR_DAMPING)
+        drive.set_drive_target(sapien.Pose())
+        self._drive = drive
+
+    def _unlatch(self) -> None:
+        if self._drive is not None:
+            self._drive.entity.remove_component(self._drive)
+            self._drive = None
+
+    def _release(self) -> None:
+        """Dynamic payload: foot_b lets go and the module is latched to the structure where it is
+        (kinematic from now on, at its measured pose: no snap)."""
+        self._unlatch()
+        body = self.carried._bodies[0]
+        body.set_linear_velocity(np.zeros(3))
+        body.set_angular_velocity(np.zeros(3))
+        body.kinematic = True
+
     def _after_simulation_step(self) -> None:
+        if self.dynamic_payload:
+            return
         if self.gpu_sim_enabled:
             self.scene._gpu_fetch_all()
         self._carry()
@@ -157,17 +214,31 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         if self.gpu_sim_enabled:
             self.scene._gpu_fetch_all()
         dist, angle, roll = self._foot_errors()
-        latch = ~self._grasped & ~self._docked & (dist < self.LATCH_POS_TOL) & (angle < self.LATCH_ANGLE_TOL)
+        tol = self.DYNAMIC_LATCH_POS_TOL if self.dynamic_payload else self.LATCH_POS_TOL
+        latch = ~self._grasped & ~self._docked & (dist < tol) & (angle < self.LATCH_ANGLE_TOL)
         self._roll = torch.where(latch, roll, self._roll)
         self._grasped |= latch
+        if self.dynamic_payload and bool(latch[0]):
+            self._latch()
         self._carry()
         pos_err, ang_err = self._goal_errors()
         release = self._grasped & (pos_err <= self.SUCCESS_POS_TOL) & (ang_err <= self.SUCCESS_ANGLE_TOL)
+        if self.dynamic_payload:
+            # docked once the arm has brought the module within tolerance and it has come to rest
+            v = torch.linalg.norm(self.carried.linear_velocity, dim=-1)
+            w = torch.linalg.norm(self.carried.angular_velocity, dim=-1)
+            release &= (v < self.REST_SPEED) & (w < self.REST_ANGULAR_SPEED)
         if bool(release.any()):
+            # the docking error, measured before the latch to the structure (and any snap)
+            self._dock_pos_err = torch.where(release, pos_err, self._dock_pos_err)
+            self._dock_ang_err = torch.where(release, ang_err, self._dock_ang_err)
             self._grasped &= ~release
             self._docked |= release
-            cur = self.carried.pose.raw_pose
-            self.carried.set_pose(Pose.create(torch.where(release[:, None], self._goal, cur)))
+            if self.dynamic_payload:
+                self._release()
+            else:
+                cur = self.carried.pose.raw_pose
+                self.carried.set_pose(Pose.create(torch.where(release[:, None], self._goal, cur)))
         if self.gpu_sim_enabled:
             self.scene.px.gpu_apply_rigid_dynamic_data()
 
@@ -181,7 +252,11 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         pos_err, ang_err = self._goal_errors()
         foot_dist, foot_angle, _ = self._foot_errors()
         return dict(
-            success=(pos_err <= self.SUCCESS_POS_TOL) & (ang_err <= self.SUCCESS_ANGLE_TOL),
+            # docked: the arm brought the module within tolerance (measured before the latch to
+            # the structure)
+            success=self._docked.clone(),
+            dock_pos_error=self._dock_pos_err.clone(),
+            dock_angle_error=self._dock_ang_err.clone(),
             is_grasped=self._grasped.clone(),
             is_docked=self._docked.clone(),
             module_to_goal_dist=pos_err,

@@ -25,6 +25,7 @@ from mani_skill.utils import sapien_utils
 from mani_skill.utils.structs import Actor, Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
+from maniskill_recon.assets import module_mass
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD
 from maniskill_recon.model import Task
 from maniskill_recon.motion.handling import L, pose_matrix
@@ -61,16 +62,35 @@ class SpacecraftStructureEnv(BaseEnv):
     #: A pose counts as reached (a docked module, a foot on its foothold) within 2 mm and 0.5 deg.
     SUCCESS_POS_TOL = 2e-3
     SUCCESS_ANGLE_TOL = math.radians(0.5)
-    #: PhysX collision groups 0/1: shapes A, B collide iff ``A.g0 & B.g1 or B.g0 & A.g1``. Links
-    #: (1, 0b11) meet each other, the feet (default 1, 1) and structure modules (0b10, 0); feet
-    #: and modules never meet: the plates sit flush on faces by design. A carried module (0, 0)
-    #: meets nothing: it is moved kinematically, and a contact with the arm carrying it would be
-    #: an unbounded force fed back through the arm (the planner keeps the two apart instead).
-    LINK_GROUPS, MODULE_GROUPS, CARRIED_GROUPS = (1, 0b11), (0b10, 0), (0, 0)
+    #: PhysX collision groups 0/1: shapes A, B collide iff ``A.g0 & B.g1 or B.g0 & A.g1``; bits
+    #: link 1, module 2, carried module 4, foot 8, link4 16. Links meet links, feet, modules and
+    #: the carried module; feet meet modules and links (a plate flush on the face it stands on is
+    #: an expected contact, any other is not); the carried module (a dynamic body) meets the
+    #: modules and the links, not foot_b, whose latch holds it plate to face, nor link4, whose
+    #: tube's rounded end reaches through foot_b's plate into the module it holds. Structure
+    #: modules are kinematic, so they never meet each other.
+    #: The carried module's collision box is this much smaller than the lattice cube on every side
+    #: (a 1 cm gap to each flush neighbour): the arm's PD loop lags its path by up to about 6 mm
+    #: at foot_b, and a box with less play wedges between two flush neighbours at the slightest
+    #: offset (the contact forces then jam the arm: 29 cm off its path with a 1 mm inset). Real
+    #: docking interfaces have such play (chamfers, guides); the docking error is measured on the
+    #: module's pose, not its shape.
+    CARRIED_SHAPE_INSET_M = 5e-3
+    #: PhysX makes contacts between boxes closer than the sum of their contact offsets, and a
+    #: box-box pair within it gets face contacts even where the faces do not overlap: with the
+    #: default 2 cm the carried module's top edge, 5 mm beside a neighbour, hit that neighbour's
+    #: bottom face and jammed the dock. 1 mm per module keeps pairs under the 5 mm play apart.
+    MODULE_CONTACT_OFFSET_M = 1e-3
+    LINK_GROUPS, LINK4_GROUPS = (1, 0b1111), (0b10000, 0b1011)
+    FOOT_GROUPS, MODULE_GROUPS, CARRIED_GROUPS = (0b1000, 0b10011), (0b10, 0), (0b100, 0b11)
 
     task: Task
     base_pose: np.ndarray
     carried_index: int | None = None
+    #: Whether the carried module is a dynamic body held by a drive (CPU physics) or a kinematic
+    #: body set to foot_b's pose every substep (the GPU path, where no drive can be created after
+    #: initialisation).
+    dynamic_payload: bool = False
 
     def __init__(
         self, *args: Any, robot_uids: str = "walker5", robot_init_qpos_noise: float = 0.02, **kwargs: Any
@@ -118,10 +138,10 @@ class SpacecraftStructureEnv(BaseEnv):
     def _load_agent(self, options: dict) -> None:
         # foot_a's frame is the base face frame: the URDF root frame is foot_a's frame.
         super()._load_agent(options, sapien_pose(self.base_pose))
+        special = {"foot_a": self.FOOT_GROUPS, "foot_b": self.FOOT_GROUPS, "link4": self.LINK4_GROUPS}
         for link in self.agent.robot.links:
-            if link.name not in ("foot_a", "foot_b"):
-                for group, value in enumerate(self.LINK_GROUPS):
-                    link.set_collision_group(group, value)
+            for group, value in enumerate(special.get(link.name, self.LINK_GROUPS)):
+                link.set_collision_group(group, value)
 
     def _build_modules(self) -> None:
         """``self.modules`` (kinematic actors, in configuration order) and their lattice poses."""
@@ -131,11 +151,26 @@ class SpacecraftStructureEnv(BaseEnv):
             zip(cfg.ids, cfg.types, cfg.cells, cfg.orientations, strict=True)
         ):
             builder = self.scene.create_actor_builder()
-            builder.add_box_collision(half_size=[L / 2] * 3)
+            carried = n == self.carried_index and self.dynamic_payload
+            # a carried module's faces slide along its neighbours' by design: frictionless (PhysX
+            # averages the two materials' friction, so every module's is zero)
+            material = sapien.physx.PhysxMaterial(0.0, 0.0, 0.0)
+            half = L / 2 - self.CARRIED_SHAPE_INSET_M if carried else L / 2
+            builder.add_box_collision(half_size=[half] * 3, material=material)
             mesh = MESH_DIR / f"module_{mtype}.glb"
             builder.add_visual_from_file(str(mesh if mesh.exists() else MESH_DIR / "module_generic.glb"))
             builder.initial_pose = sapien_pose(pose_matrix(cell, orient))
-            actor = builder.build_kinematic(name=f"module_{mid}")
+            if carried:
+                # a rigid body of its type's mass, kinematic (part of the structure) until the
+                # latch to foot_b makes it dynamic; the arm then moves it through the latch
+                mass, inertia = module_mass(mtype)
+                builder.set_mass_and_inertia(mass, sapien.Pose(), np.full(3, inertia))
+                actor = builder.build(name=f"module_{mid}")
+            else:
+                actor = builder.build_kinematic(name=f"module_{mid}")
+            for body in actor._bodies:
+                for shape in body.collision_shapes:
+                    shape.contact_offset = self.MODULE_CONTACT_OFFSET_M
             groups = self.CARRIED_GROUPS if n == self.carried_index else self.MODULE_GROUPS
             for group, value in enumerate(groups):
                 actor.set_collision_group(group, value)

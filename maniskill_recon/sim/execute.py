@@ -8,8 +8,11 @@ The carries are always simulated; the walks are simulated with the default
   configuration, rooted at the base face chosen by
   :func:`~maniskill_recon.motion.feasibility.executable`: PhysX simulates the arm under
   ``pd_joint_pos_vel`` control tracking the scripted handling trajectory (approach, latch,
-  retreat, swing, dock); the links collide with the structure, the env latches and releases the
-  module. Joint tracking, contacts and the module's final pose are measured in the simulation.
+  retreat, swing, dock) and carrying the module, a dynamic body held by a spring latch; the env
+  latches and releases it. Joint tracking, foot_b's distance from its planned path, every contact
+  by class (:mod:`maniskill_recon.contacts`) and the docking error before the release are measured
+  in the simulation. A move fails on any unexpected contact, on a path deviation beyond the
+  planner's 1 cm clearance (:data:`PATH_TOL_MM`), or when the module does not dock.
 * **Walking** (physical mode). Between carries the arm walks along the surface map's A* footholds
   (:mod:`maniskill_recon.motion.walking` plans each swing: lift, quintic swing, lower, free of the arm
   model's collisions with the structure and itself; a step with no such swing is detoured around,

@@ -56,7 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sb = sub.add_parser("bench", help="run benchmark suites and write leaderboard files")
     sb.add_argument(
-        "suite", choices=["planning", "throughput", "execution", "learning"], help="which benchmark"
+        "suite",
+        choices=["planning", "throughput", "execution", "learning", "oracle"],
+        help="which benchmark",
     )
     sb.add_argument("--out-dir", default="leaderboard", help="where the leaderboard files go")
     sb.add_argument("--planners", default="greedy,astar,beam,best", help="comma-separated planners")
@@ -170,6 +172,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from maniskill_recon.bench.learning import run_learning_bench
 
         return run_learning_bench(args, sys.argv)
+    if args.suite == "oracle":
+        from maniskill_recon.bench.oracle import run_oracle_bench
+
+        return run_oracle_bench(args, sys.argv)
     if args.suite == "execution":
         from maniskill_recon.bench.execution import run_execution_bench
 

@@ -3,7 +3,9 @@
 The lattice model (:mod:`maniskill_recon.model`) only knows whether a move is *legal*; whether the
 walking arm can *carry it out* depends on reach and collisions. A move is **executable** when
 :func:`~maniskill_recon.motion.handling.plan_handling` finds a collision-free handling path from a
-base face the arm can *walk to*:
+base face the arm can *walk to*; the answers come from the memoised oracle
+(:data:`~maniskill_recon.motion.oracle.ORACLE`), which gives plan_handling's answer at a fraction of
+its cost once a relative situation has been seen:
 
 * with ``base_node`` given (the surface-map node foot_a stands on now), the walkable faces are the
   nodes of the :class:`~maniskill_recon.motion.surface_map.SurfaceMap` (built on the configuration
@@ -22,7 +24,8 @@ import networkx as nx
 
 from maniskill_recon.model import Configuration, Move, Plan, Task
 from maniskill_recon.model.orientation import DIRECTION_TUPLES, ROTATION_FACES
-from maniskill_recon.motion.handling import HandlingSetup, plan_handling
+from maniskill_recon.motion.handling import HandlingSetup
+from maniskill_recon.motion.oracle import ORACLE
 from maniskill_recon.motion.surface_map import SurfaceMap
 
 
@@ -71,7 +74,7 @@ def executable(
     if reason is not None:
         return False, f"illegal move: {reason}", {}
     try:
-        best = plan_handling(config, move)
+        best = ORACLE.plan(config, move)
     except ValueError as err:
         return False, str(err), {}
     best_node = node_of(config, best.base)
@@ -106,7 +109,7 @@ def executable(
             continue
         tried += 1
         try:
-            return ok(plan_handling(config, move, face_of(config, node)), node)
+            return ok(ORACLE.plan(config, move, face_of(config, node)), node)
         except ValueError:
             continue
     return (

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from maniskill_recon.kinematics import LINK_LENGTHS_M, MODULE_EDGE_M, fk_batch, ik
-from maniskill_recon.kinematics.constants import JOINT_VELOCITY_RAD_S, LINK_RADIUS_M
+from maniskill_recon.kinematics.constants import FOOT_PLATE_SIZE_M, JOINT_VELOCITY_RAD_S, LINK_RADIUS_M
 from maniskill_recon.model import Configuration, Move
 from maniskill_recon.model.orientation import DIRECTION_TUPLES, ROTATION_FACES, ROTATION_MATRICES
 from maniskill_recon.motion.collision import (
@@ -203,32 +203,37 @@ def _collides(
 
 #: Corners of the space a load held at foot_b can occupy (foot_b frame: the module lies on the
 #: plate's face side, z in [-L, 0]); a bare foot plate lies inside it too.
-_LOAD_CORNERS = np.array(
-    [[x, y, z, 1.0] for x in (-L / 2, L / 2) for y in (-L / 2, L / 2) for z in (-L, 0.0)]
-)
+LOAD_CORNERS = np.array([[x, y, z, 1.0] for x in (-L / 2, L / 2) for y in (-L / 2, L / 2) for z in (-L, 0.0)])
+#: Corners of foot_b's bare plate (foot_b frame, z in [0, thickness]): what walking moves.
+_PX, _PY, _PZ = (s / 2 for s in FOOT_PLATE_SIZE_M)
+PLATE_CORNERS = np.array([[x, y, z, 1.0] for x in (-_PX, _PX) for y in (-_PY, _PY) for z in (0.0, 2 * _PZ)])
 
 
-def max_point_step(qs: np.ndarray) -> float:
+def max_point_step(qs: np.ndarray, corners: np.ndarray = LOAD_CORNERS) -> float:
     """Largest displacement between consecutive postures ``qs`` of any point of the links' axes
-    and of the load's box at foot_b (a rigid body's displacement is affine in the point, so its
-    largest is at a vertex: the joints and the box corners), plus the tube radius times the
-    largest joint step (the tubes' surface turns about their axes)."""
+    and of the box with ``corners`` at foot_b (a load by default; :data:`PLATE_CORNERS` for a
+    bare foot). A rigid body's displacement is affine in the point, so its largest is at a
+    vertex: the joints and the box corners. Plus the tube radius times the largest joint step
+    (the tubes' surface turns about their axes)."""
     J = joint_positions(qs)
-    C = (fk_batch(qs) @ _LOAD_CORNERS.T)[:, :3].swapaxes(1, 2)
+    C = (fk_batch(qs) @ corners.T)[:, :3].swapaxes(1, 2)
     pts = np.concatenate([J, C], axis=1)
     moved = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max()
     dq = np.abs((np.diff(qs, axis=0) + np.pi) % (2 * np.pi) - np.pi)  # roll joints wrap at +-pi
     return float(moved + LINK_RADIUS_M * dq.sum(axis=1).max())
 
 
-def dense_line(T0: np.ndarray, T1: np.ndarray, q0: np.ndarray) -> np.ndarray:
+def dense_line(
+    T0: np.ndarray, T1: np.ndarray, q0: np.ndarray, corners: np.ndarray = LOAD_CORNERS
+) -> np.ndarray:
     """The Cartesian line ``T0 -> T1`` (from IK branch ``q0``), sampled until no point of the arm
-    or of a load at foot_b moves more than :data:`SWEEP_STEP_M` between two samples
-    (:func:`max_point_step`). Raises ``ValueError`` where IK fails on the line."""
+    or of the box with ``corners`` at foot_b (a load by default) moves more than
+    :data:`SWEEP_STEP_M` between two samples (:func:`max_point_step`). Raises ``ValueError``
+    where IK fails on the line."""
     n = 11
     while True:
         line = cartesian_line(T0, T1, n, q0)
-        step = max_point_step(line)
+        step = max_point_step(line, corners)
         if step <= SWEEP_STEP_M or n > 2000:
             return line
         n = int(np.ceil((n - 1) * 1.2 * step / SWEEP_STEP_M)) + 1

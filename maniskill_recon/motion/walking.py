@@ -32,7 +32,15 @@ from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch, ik
 from maniskill_recon.model import Configuration
 from maniskill_recon.motion import chain_clearance, chain_collides, joint_positions, quintic, quintic_eval
 from maniskill_recon.motion.collision import swept_samples
-from maniskill_recon.motion.handling import ARM_REACH_M, SWEEP_STEP_M, L, _duration, _inv, dense_line
+from maniskill_recon.motion.handling import (
+    ARM_REACH_M,
+    PLATE_CORNERS,
+    SWEEP_STEP_M,
+    L,
+    _duration,
+    _inv,
+    dense_line,
+)
 from maniskill_recon.motion.joint_planner import Blocked, rrt_connect
 from maniskill_recon.motion.self_collision import SELF_GAP_M, self_clearance, self_collides
 from maniskill_recon.motion.surface_map import (
@@ -137,7 +145,7 @@ def lift(q: np.ndarray, height: float = L) -> np.ndarray:
     T = fk(q)
     for k in range(9, 0, -1):
         try:
-            line = dense_line(T, translated(T, height * k / 9 * T[:3, 2]), q)
+            line = dense_line(T, translated(T, height * k / 9 * T[:3, 2]), q, PLATE_CORNERS)
             break
         except ValueError:
             continue

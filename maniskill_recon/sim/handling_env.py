@@ -4,7 +4,8 @@ The structure, the arm's mounting, collision groups and cameras come from
 :class:`~maniskill_recon.sim.structure_env.SpacecraftStructureEnv` (lattice and face frames there).
 
 The geometric set-up of the episode (where the arm stands, which face of the module it grasps, the
-joint path) is solved once, in numpy, by :func:`plan_handling`; the environment only simulates it.
+joint path) is solved once, in numpy, by :func:`plan_handling` (answered by the memoised oracle);
+the environment only simulates it.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from mani_skill.utils.structs import Pose
 
 from maniskill_recon.model import Move, Task
 from maniskill_recon.motion import joint_positions
-from maniskill_recon.motion.handling import L, plan_handling
+from maniskill_recon.motion.handling import L
+from maniskill_recon.motion.oracle import ORACLE
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv, quat_angle, raw_pose
 from maniskill_recon.sim.task_setup import best_first_move, resolve_task
 
@@ -110,7 +112,7 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
             move = best_first_move(self.task)
         elif isinstance(move, dict):
             move = Move.from_dict(move)
-        self.setup = plan_handling(self.task.initial, move, base_face)
+        self.setup = ORACLE.plan(self.task.initial, move, base_face)
         self.base_pose, self.carried_index = self.setup.base_pose, self.setup.module_index
         # drives cannot be created after GPU initialisation: the GPU path attaches kinematically
         self.dynamic_payload = kwargs.get("sim_backend", "physx_cpu") in ("physx_cpu", "cpu")

@@ -1,0 +1,337 @@
+"""A fast executability oracle for carries: the collision test of a handling path, once per
+relative situation, as the set of lattice cells it cannot share space with.
+
+Every base face is a lattice isometry away from one canonical base (foot_a on the ``+z`` face of
+cell 0, :data:`CANONICAL_BASE`): the world cells map to canonical cells by an integer rotation and
+translation. A Fig. 11 handling path (:func:`~maniskill_recon.motion.handling._paths`) depends only
+on the grasp pose and the place pose in the base's frame, and every test of
+:func:`~maniskill_recon.motion.handling.plan_handling` is either *intrinsic* (IK along the lines,
+the arm against itself, the links against the carried module, the approach against the module
+still in place) or a test of the path against one obstacle cube at a time (the links and the
+carried box against the cube, exact distances with the one clearance). So per relative situation
+the oracle computes, for each IK branch, the set of canonical cells whose cube the path hits, and
+a check becomes a set test: the path is free when none of the structure's other cells (mapped to
+the canonical frame) is in that set.
+
+The sets are computed lazily, in the order plan_handling tries the candidates (least joint travel
+first), and in its two tiers (a coarse subset of the samples, then every dense sample), so a cold
+check costs about what plan_handling costs and a warm one is a few set lookups. The answers are
+plan_handling's on the same geometry: ``tests/test_oracle.py`` compares both on random
+(configuration, move, base) triples; frames differ by a lattice isometry, so distances agree to
+rounding (1e-15 m), far below any threshold's resolution.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from maniskill_recon.kinematics import fk_batch
+from maniskill_recon.model import Configuration, Move
+from maniskill_recon.model.lattice import Cell
+from maniskill_recon.model.orientation import ROTATION_FACES
+from maniskill_recon.motion.collision import box_box_distance, box_box_gap, segment_box_distance
+from maniskill_recon.motion.handling import (
+    DOCK_PENETRATION_M,
+    DOCK_WINDOW_M,
+    HandlingSetup,
+    L,
+    _duration,
+    _inv,
+    _links_clear_of,
+    _neighbour,
+    _paths,
+    dense_line,
+    pose_matrix,
+)
+from maniskill_recon.motion.self_collision import self_collides
+from maniskill_recon.motion.surface_map import (
+    COLLISION_MARGIN_M,
+    PLANNING_CLEARANCE_M,
+    _inverse,
+    chain_collides,
+    chain_segments,
+    face_frame,
+    face_frames,
+)
+from maniskill_recon.motion.trajectory import HandlingPath
+
+#: The canonical base: foot_a on the +z face of cell (0, 0, 0), roll 0.
+CANONICAL_BASE = face_frame((0, 0, 0), 4)
+_HALF = L / 2
+#: Relative poses are keyed on a grid of half a cell (face centres lie on it; rotations are 0/+-1).
+_KEY_SCALE = 2.0 / L
+
+
+def _cell_ranges(lo: np.ndarray, hi: np.ndarray, pad: float) -> tuple[np.ndarray, np.ndarray]:
+    """Integer cell bounds ``(lo, hi)`` of the cubes (edge L, centred at ``cell * L``) that meet
+    the axis-aligned boxes ``[lo - pad, hi + pad]``."""
+    return np.ceil((lo - pad) / L - 0.5).astype(int), np.floor((hi + pad) / L + 0.5).astype(int)
+
+
+def _pairs(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All ``(item index, cell)`` with the cell inside item's integer bounds ``lo..hi`` (``(N, 3)``)."""
+    span = int((hi - lo).max(initial=-1)) + 1
+    if span <= 0:
+        return np.zeros(0, dtype=int), np.zeros((0, 3), dtype=int)
+    off = np.stack(np.meshgrid(*[np.arange(span)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    cells = lo[:, None, :] + off[None]  # (N, span^3, 3)
+    inside = (cells <= hi[:, None, :]).all(-1)
+    item, k = np.nonzero(inside)
+    return item, cells[item, k]
+
+
+def chain_blocked_cells(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M) -> set[Cell]:
+    """Cells whose cube the arm's checked segments come closer to than ``margin`` at some posture
+    ``q`` (``(N, 5)``, rooted at ``P``): :func:`~maniskill_recon.motion.chain_collides`, per cube."""
+    a, b = chain_segments(np.atleast_2d(q))
+    R, t = P[:3, :3], P[:3, 3]
+    a, b = (a @ R.T + t).reshape(-1, 3), (b @ R.T + t).reshape(-1, 3)
+    lo, hi = _cell_ranges(np.minimum(a, b), np.maximum(a, b), margin)
+    item, cells = _pairs(lo, hi)
+    if len(item) == 0:
+        return set()
+    c = cells * L
+    d = segment_box_distance(a[item] - c, b[item] - c, _HALF)
+    return {tuple(int(v) for v in x) for x in np.unique(cells[d < margin], axis=0)}
+
+
+def box_blocked_cells(M: np.ndarray, clearance: float, window: np.ndarray) -> set[Cell]:
+    """Cells whose cube the carried module at poses ``M`` (``(N, 4, 4)``) comes closer to than
+    ``clearance`` (outside ``window``) or penetrates deeper than :data:`DOCK_PENETRATION_M`
+    (inside it): :func:`~maniskill_recon.motion.handling._carried_clear`, per cube."""
+    if len(M) == 0:
+        return set()
+    R, centre = M[:, :3, :3], M[:, :3, 3]
+    ext = np.abs(R).sum(axis=2) * _HALF  # half extents of each pose's bounding box
+    lo, hi = _cell_ranges(centre - ext, centre + ext, clearance)
+    item, cells = _pairs(lo, hi)
+    if len(item) == 0:
+        return set()
+    c = cells * L
+    gap = box_box_gap(R[item], centre[item], _HALF, np.eye(3), c, _HALF)
+    inside = window[item]
+    hit = np.where(inside, gap < -DOCK_PENETRATION_M, gap < 0.0)
+    unsure = ~inside & (gap >= 0.0) & (gap < clearance)
+    if unsure.any():
+        u = np.nonzero(unsure)[0]
+        d = box_box_distance(R[item[u]], centre[item[u]], _HALF, np.eye(3), c[u], _HALF)
+        hit[u[d < clearance]] = True
+    return {tuple(int(v) for v in x) for x in np.unique(cells[hit], axis=0)}
+
+
+def path_blocked_cells(
+    qs: tuple[np.ndarray, np.ndarray, np.ndarray], in_foot: np.ndarray, P: np.ndarray = CANONICAL_BASE
+) -> frozenset[Cell] | None:
+    """The cells whose cube the handling path ``qs`` (retreat, swing, dock samples) collides with,
+    in :func:`~maniskill_recon.motion.handling._collides`'s model, rooted at ``P``; ``None`` when
+    it collides whatever the structure (the arm with itself or with the module it carries)."""
+    retreat, swing, dock = qs
+    q = np.concatenate(qs)
+    if self_collides(q).any():
+        return None
+    M_local = fk_batch(q) @ in_foot
+    if not _links_clear_of(M_local, q, COLLISION_MARGIN_M):
+        return None
+    W = P @ M_local
+    n0, n1 = len(retreat), len(retreat) + len(swing)
+    centres = W[:, :3, 3]
+    near_end = np.minimum(
+        np.linalg.norm(centres - centres[n0 - 1], axis=-1), np.linalg.norm(centres - centres[n1], axis=-1)
+    )
+    window = np.ones(len(W), dtype=bool)
+    window[n0:n1] = near_end[n0:n1] < DOCK_WINDOW_M
+    blocked = chain_blocked_cells(P, q) | box_blocked_cells(W, PLANNING_CLEARANCE_M, window)
+    return frozenset(blocked)
+
+
+@dataclass
+class _Branch:
+    """One IK branch of one relative situation, its blocked sets filled in on demand."""
+
+    travel: float
+    path: HandlingPath
+    swing: np.ndarray
+    in_foot: np.ndarray
+    source: np.ndarray  # canonical centre of the module at the pick
+    tiers: list[frozenset[Cell] | None] = field(default_factory=list)
+
+    def tier(self, k: int) -> frozenset[Cell] | None:
+        """Blocked cells of tier 0 (coarse samples) or 1 (every dense sample); None: never free."""
+        while len(self.tiers) <= k:
+            self.tiers.append(self._compute(len(self.tiers)))
+        return self.tiers[k]
+
+    def _compute(self, k: int) -> frozenset[Cell] | None:
+        P, path = CANONICAL_BASE, self.path
+        if k == 0:
+            qs = (path.retreat, self.swing[:: max(1, len(self.swing) // 40)], path.dock)
+            approach = path.retreat
+        else:
+            qs = (
+                dense_line(path.poses[0], path.poses[1], path.q_key[0]),
+                self.swing,
+                dense_line(path.poses[2], path.poses[3], path.q_key[2]),
+            )
+            approach = qs[0]
+        # the approach (the retreat line played backwards) happens with the module in place
+        if chain_collides(P, approach, self.source[None]).any():
+            return None
+        return path_blocked_cells(qs, self.in_foot, P)
+
+    def free(self, occupied: frozenset[Cell] | set[Cell]) -> bool:
+        """Whether the path is collision-free among the canonical ``occupied`` cells."""
+        for k in (0, 1):
+            blocked = self.tier(k)
+            if blocked is None or not blocked.isdisjoint(occupied):
+                return False
+        return True
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    cost: float
+    base: tuple[int, int]
+    P_base: np.ndarray
+    grasp: int
+    roll: int
+    frames: np.ndarray
+    branch: _Branch
+
+
+class CarryOracle:
+    """:func:`~maniskill_recon.motion.handling.plan_handling` answered from memoised blocked-cell
+    sets (see the module docstring). One instance may serve any number of configurations and
+    tasks; :data:`ORACLE` is the shared one.
+    """
+
+    def __init__(self) -> None:
+        self._situations: dict[bytes, list[_Branch]] = {}
+        self.checks = 0
+
+    def __len__(self) -> int:
+        return len(self._situations)
+
+    def _candidates(
+        self, config: Configuration, move: Move, base_face: tuple[int, int] | None
+    ) -> tuple[Iterator[_Candidate], int, np.ndarray, np.ndarray]:
+        """plan_handling's candidates, least joint travel first (ties in its enumeration order:
+        base, grasp face, roll, IK branch), each with the structure's cells in its base's
+        canonical frame; generated lazily."""
+        after = config.apply(move)  # raises ValueError for an illegal move
+        i = config.ids.index(move.module)
+        start, dest, o_s, o_t = config.cells[i], after.cells[i], config.orientations[i], after.orientations[i]
+        grasps = [
+            g
+            for g in range(6)
+            if _neighbour(start, ROTATION_FACES[o_s][g]) not in config.cells
+            and _neighbour(dest, ROTATION_FACES[o_t][g]) not in after.cells
+        ]
+        M_s, M_t = pose_matrix(start, o_s), pose_matrix(dest, o_t)
+        occupied = set(config.cells) | set(after.cells)
+        bases = [
+            (p, f)
+            for p in range(len(config))
+            for f in range(6)
+            if p != i
+            and _neighbour(config.cells[p], ROTATION_FACES[config.orientations[p]][f]) not in occupied
+            and (base_face is None or (config.ids[p], f) == tuple(base_face))
+        ]
+        if not bases:
+            raise ValueError(f"base face {base_face} is not a free face of a module that stays put")
+        cells = np.array(config.cells, dtype=int)
+        b_cells = cells[[p for p, _ in bases]]
+        b_dirs = np.array([ROTATION_FACES[config.orientations[p]][f] for p, f in bases])
+        P_bases = face_frames(b_cells, b_dirs)  # (B, 4, 4)
+        G = len(grasps)
+        frames = face_frames(
+            np.repeat([start], 4 * G, axis=0),
+            np.repeat([ROTATION_FACES[o_s][g] for g in grasps], 4),
+            np.tile(np.arange(4), G),
+        ).reshape(G, 4, 4, 4)
+        inv_b = _inverse(P_bases)[:, None, None]
+        T_pick = inv_b @ frames[None]  # (B, G, 4 rolls, 4, 4)
+        T_place = inv_b @ (M_t @ _inv(M_s)) @ frames[None]
+        keys = np.rint(np.concatenate([T_pick[..., :3, :], T_place[..., :3, :]], axis=-2) * _KEY_SCALE)
+        keys = keys.astype(np.int8).reshape(len(bases) * G * 4, -1)
+        in_foot = _inverse(frames) @ M_s  # (G, 4, 4, 4)
+        branches: list[tuple[float, int, int, _Branch]] = []  # (cost, order, situation index, branch)
+        for n, key in enumerate(keys):
+            got = self._situations.get(key.tobytes())
+            if got is None:
+                b, rest = divmod(n, 4 * G)
+                g, r = divmod(rest, 4)
+                source = (CANONICAL_BASE @ T_pick[b, g, r] @ np.array([0.0, 0.0, -_HALF, 1.0]))[:3]
+                got = [
+                    _Branch(c, p, s, in_foot[g, r], source)
+                    for c, p, s in _paths(T_pick[b, g, r], T_place[b, g, r])
+                ]
+                self._situations[key.tobytes()] = got
+            branches += [(br.travel, len(branches) + k, n, br) for k, br in enumerate(got)]
+        branches.sort(key=lambda x: x[:2])
+        others = np.delete(cells, i, axis=0)
+        # the structure's other cells in the canonical frame of each base (a lattice isometry)
+        rot = P_bases[:, :3, :3] @ CANONICAL_BASE[:3, :3].T
+        canon = np.rint(np.einsum("bkj,bji->bki", others[None] - b_cells[:, None], rot)).astype(int)
+        occ: dict[int, frozenset[Cell]] = {}
+
+        def generate() -> Iterator[_Candidate]:
+            for cost, _, n, br in branches:
+                b, rest = divmod(n, 4 * G)
+                g, r = divmod(rest, 4)
+                if b not in occ:
+                    occ[b] = frozenset(map(tuple, canon[b].tolist()))
+                if br.free(occ[b]):
+                    p, f = bases[b]
+                    yield _Candidate(cost, (config.ids[p], f), P_bases[b], grasps[g], r, frames[g], br)
+
+        return generate(), i, M_s, M_t
+
+    def plan(
+        self, config: Configuration, move: Move, base_face: tuple[int, int] | None = None
+    ) -> HandlingSetup:
+        """:func:`~maniskill_recon.motion.handling.plan_handling`'s answer: the same candidate
+        (least joint travel of those whose path is free), or the same ``ValueError``."""
+        self.checks += 1
+        free, i, M_s, M_t = self._candidates(config, move, base_face)
+        chosen = next(free, None)
+        if chosen is None:
+            raise ValueError(f"no base face from which walker5 can carry out {move} without collisions")
+        br = chosen.branch
+        in_foot = np.stack([_inv(F) @ M_s for F in chosen.frames])
+        durations = (_duration(br.path.retreat), _duration(br.swing), _duration(br.path.dock))
+        return HandlingSetup(
+            move, i, chosen.base, chosen.grasp, chosen.roll, chosen.P_base, M_t, chosen.frames, in_foot,
+            br.path, durations,
+        )  # fmt: skip
+
+    def bases(self, config: Configuration, move: Move) -> dict[tuple[int, int], float]:
+        """Every base face ``(module id, face)`` from which ``move`` is executable, with its least
+        joint travel; empty when none (or the move is illegal)."""
+        self.checks += 1
+        try:
+            free = self._candidates(config, move, None)[0]
+        except ValueError:
+            return {}
+        out: dict[tuple[int, int], float] = {}
+        for c in free:
+            out.setdefault(c.base, c.cost)
+        return out
+
+
+#: The shared oracle: its memo grows with every relative situation seen (a few kB each).
+ORACLE = CarryOracle()
+
+
+def executable_from(config: Configuration, move: Move, base_face: tuple[int, int]) -> bool:
+    """Whether ``move`` is executable with foot_a on ``base_face`` (the shared oracle)."""
+    try:
+        ORACLE.plan(config, move, base_face)
+    except ValueError:
+        return False
+    return True
+
+
+__all__ = ["CANONICAL_BASE", "ORACLE", "CarryOracle", "executable_from", "path_blocked_cells"]

@@ -1,5 +1,5 @@
-"""Tests of the ``arm_aware`` planner (every move executable from a walkable base) and of
-``recon bench execution --quick``. CPU only; the feasibility checks make these the slow part."""
+"""Tests of the ``arm_greedy`` planner (every move executable from a walkable base; the fallback
+of ``arm_aware``) and of ``recon bench execution --quick``. CPU only; the feasibility checks make these the slow part."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def replay_with_base(task: Task, p: Plan) -> int:
 
 
 def check_arm_aware(task: Task, time_limit: float) -> PlanResult:
-    res = plan(task, "arm_aware", time_limit=time_limit)
+    res = plan(task, "arm_greedy", time_limit=time_limit)
     assert res.plan is not None, res.info
     assert check_plan(task, res.plan).ok
     assert res.lower_bound == task.lower_bound() <= len(res.plan.moves) == res.info["carries"]
@@ -52,7 +52,7 @@ def check_arm_aware(task: Task, time_limit: float) -> PlanResult:
 
 
 def test_registered() -> None:
-    assert "arm_aware" in PLANNERS
+    assert "arm_aware" in PLANNERS and "arm_greedy" in PLANNERS
 
 
 def test_example_l4_plan_is_executable() -> None:
@@ -98,7 +98,7 @@ def test_docking_onto_a_misplaced_module_locks_it_in() -> None:
 
 def test_partial_result_when_out_of_time() -> None:
     task = default_task()
-    res = plan(task, "arm_aware", time_limit=0.5)
+    res = plan(task, "arm_greedy", time_limit=0.5)
     assert res.plan is None and res.info["stopped"] == "time limit"
     assert res.info["partial_moves"] == len(res.info["partial_plan"].moves) < task.lower_bound()
 

@@ -9,6 +9,11 @@ returned observation of a finished env is the first of its next episode, and ``i
 With ``full_mask=False`` the observation carries ``move_mask`` (B, N*N*6) instead of the flat
 ``action_mask`` (B, N*N*144): the same information (legality never depends on the orientation)
 without the 24x copy. :meth:`action_masks` gives the flat mask on demand.
+
+``arm_aware=True`` (needs ``full_mask``: executability depends on the orientation) masks, per env,
+the moves the walking arm cannot do from where it stands and adds ``arm_base`` (B, 2) to the
+observation, as the single env does (:mod:`.arm_mask`); those masks are computed on the CPU, env by
+env, with the memoised feasibility oracle.
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
 
-from maniskill_recon.envs.action_layout import FACES, num_actions
+from maniskill_recon.envs.action_layout import FACES, decode, num_actions
+from maniskill_recon.envs.arm_mask import ArmTracker
 from maniskill_recon.envs.batched_core import LatticeKernels
 from maniskill_recon.envs.spaces import (
     ANY_ORIENTATION,
@@ -31,7 +37,9 @@ from maniskill_recon.envs.spaces import (
 from maniskill_recon.envs.task_sources import ScrambleSource, TaskSource, as_task_source
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.generators import realize
+from maniskill_recon.model.moves import Move
 from maniskill_recon.model.orientation import NUM_ORIENTATIONS
+from maniskill_recon.model.spacecraft import Configuration
 from maniskill_recon.model.task import Task
 
 
@@ -60,6 +68,7 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         illegal_penalty: float = 1.0,
         full_mask: bool = True,
         seed: int | None = None,
+        arm_aware: bool = False,
     ) -> None:
         if tasks is None:
             from maniskill_recon.assets import default_task
@@ -73,7 +82,10 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         self.illegal_penalty = illegal_penalty
         self.full_mask = full_mask
         self.k = LatticeKernels(n, self.device)
-        self.single_observation_space = observation_space(n)
+        if arm_aware and not full_mask:
+            raise ReconError("arm_aware needs full_mask=True: what the arm can do depends on the orientation")
+        self.arm_aware = arm_aware
+        self.single_observation_space = observation_space(n, arm_aware)
         self.single_action_space = gym.spaces.Discrete(num_actions(n))
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.spaces.MultiDiscrete(np.full(num_envs, num_actions(n)))
@@ -84,12 +96,14 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         if isinstance(self.source, ScrambleSource):
             base = self.source.base
             solved = realize(base.target, base.initial.types, self._np_rng)
-            self.bank = _encode_bank([Task(base.name, solved, base.target)], self.device)
+            bank = [Task(base.name, solved, base.target)]
         else:
             bank = self.source.bank()
             if bank is None:
                 bank = [self.source.sample(self._np_rng) for _ in range(4096)]
-            self.bank = _encode_bank(bank, self.device)
+        self.bank = _encode_bank(bank, self.device)
+        self._bank_tasks = bank
+        self._arms = [ArmTracker(bank[0]) for _ in range(num_envs)] if arm_aware else []
         z = torch.zeros
         self.cells = z(num_envs, n, 3, dtype=torch.long, device=self.device)
         self.orient = z(num_envs, n, dtype=torch.long, device=self.device)
@@ -102,6 +116,7 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         self.steps = z(num_envs, dtype=torch.long, device=self.device)
         self.task_index = z(num_envs, dtype=torch.long, device=self.device)
         self._mask = z(num_envs, n, n, FACES, dtype=torch.bool, device=self.device)
+        self._arm_mask = z(num_envs, num_actions(n) if arm_aware else 0, dtype=torch.bool, device=self.device)
         self._sat = z(num_envs, n, dtype=torch.bool, device=self.device)
 
     # -- episode control ---------------------------------------------------------------------
@@ -151,6 +166,24 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         if isinstance(self.source, ScrambleSource):
             self._scramble(ids)
         self._refresh(ids)
+        for e in ids.tolist():
+            if self.arm_aware:
+                self._arms[e].reset(self._bank_tasks[int(self.task_index[e])])
+        self._refresh_arm(ids)
+
+    def _config(self, e: int) -> Configuration:
+        """Env ``e``'s configuration (ids and type names of its task)."""
+        init = self._bank_tasks[int(self.task_index[e])].initial
+        cells = tuple(tuple(int(v) for v in c) for c in self.cells[e].tolist())
+        return Configuration(init.ids, init.types, cells, tuple(int(o) for o in self.orient[e].tolist()))
+
+    def _refresh_arm(self, ids: torch.Tensor) -> None:
+        """Recompute the arm-aware masks of envs ``ids`` (a no-op without ``arm_aware``)."""
+        for e in ids.tolist() if self.arm_aware else []:
+            legal = self._mask[e].cpu().numpy()
+            self._arm_mask[e] = torch.as_tensor(
+                self._arms[e].mask(self._config(e), legal), device=self.device
+            )
 
     def _scramble(self, ids: torch.Tensor) -> None:
         """The scramble generator on the device: a batched random walk of per-env random depth.
@@ -213,13 +246,21 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         actions = torch.as_tensor(actions, device=self.device, dtype=torch.long).reshape(self.num_envs)
         if ((actions < 0) | (actions >= num_actions(self.n))).any():
             raise ValueError(f"actions must be in [0, {num_actions(self.n)})")
-        legal = self._mask.flatten(1).gather(1, (actions // NUM_ORIENTATIONS)[:, None]).squeeze(1)
+        if self.arm_aware:
+            legal = self._arm_mask.gather(1, actions[:, None]).squeeze(1)
+            for e in legal.nonzero().flatten().tolist():
+                i, j, k, o = decode(self.n, int(actions[e]))
+                config = self._config(e)
+                legal[e] = self._arms[e].apply(config, Move.make(config.ids[i], config.ids[j], k, o))
+        else:
+            legal = self._mask.flatten(1).gather(1, (actions // NUM_ORIENTATIONS)[:, None]).squeeze(1)
         ids = legal.nonzero().flatten()
         self._apply(ids, actions[ids])
         self.steps += 1
         self._mask = self.k.move_mask(self.cells, self.orient)
         self._sat = self._satisfied(slice(None))
         lb = self.n - self._sat.sum(-1)
+        self._refresh_arm(ids[lb[ids] > 0])  # finished envs are refreshed by their reset
         reward = -lb.to(torch.float32) / self.n - self.illegal_penalty * (~legal).to(torch.float32)
         terminated = lb == 0
         truncated = ~terminated & (self.steps >= self.max_steps)
@@ -235,7 +276,9 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
 
     # -- observations ------------------------------------------------------------------------
     def action_masks(self) -> torch.Tensor:
-        """(B, N*N*6*24) bool flat legal-action mask."""
+        """(B, N*N*6*24) bool flat legal-action mask (with ``arm_aware``: executable actions)."""
+        if self.arm_aware:
+            return self._arm_mask.clone()
         m = self._mask.flatten(1)
         return m[:, :, None].expand(-1, -1, NUM_ORIENTATIONS).reshape(self.num_envs, -1)
 
@@ -253,6 +296,10 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
             "target_orientations": self.t_orient.clone(),
             "satisfied": self._sat.clone(),
         }
+        if self.arm_aware:
+            obs["arm_base"] = torch.as_tensor(
+                np.stack([a.observation() for a in self._arms]), device=self.device
+            )
         if not with_mask:
             return obs
         if self.full_mask:

@@ -6,6 +6,9 @@ scramble generator). Action: a discrete move index (:mod:`.action_layout`); the 
 the legal-action mask. Reward: ``-LB(s') / N`` after each step (0 exactly at the target, the shape of
 the paper's Fig. 9), minus ``illegal_penalty`` for an illegal action, which leaves the state as it
 was. Termination: target reached. Truncation: ``max_steps`` steps (default ``4 N``).
+
+``arm_aware=True`` masks the moves the walking arm cannot carry out from where it stands and adds
+``arm_base`` to the observation (:mod:`.arm_mask`); a legal move the arm cannot do counts as illegal.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 from maniskill_recon.envs.action_layout import FACES, decode, num_actions
+from maniskill_recon.envs.arm_mask import ArmTracker
 from maniskill_recon.envs.spaces import encode_configuration, encode_target, observation_space
 from maniskill_recon.envs.task_sources import TaskSource, as_task_source
 from maniskill_recon.model.lattice import ORIGIN, cut_cells
@@ -58,6 +62,7 @@ class SpacecraftReconfigEnv(gym.Env):
         max_steps: int | None = None,
         illegal_penalty: float = 1.0,
         render_mode: str | None = None,
+        arm_aware: bool = False,
     ) -> None:
         if tasks is None:
             from maniskill_recon.assets import default_task
@@ -68,7 +73,9 @@ class SpacecraftReconfigEnv(gym.Env):
         self.max_steps = max_steps if max_steps is not None else 4 * self.n
         self.illegal_penalty = illegal_penalty
         self.render_mode = render_mode
-        self.observation_space = observation_space(self.n)
+        self.observation_space = observation_space(self.n, arm_aware)
+        self.arm: ArmTracker | None = None
+        self.arm_aware = arm_aware
         self.action_space = gym.spaces.Discrete(num_actions(self.n))
         self.task: Task | None = None
         self.config: Configuration | None = None
@@ -83,6 +90,8 @@ class SpacecraftReconfigEnv(gym.Env):
         self.task = task if task is not None else self.source.sample(self.np_random)
         self.config = self.task.initial
         self.steps = 0
+        if self.arm_aware:
+            self.arm = ArmTracker(self.task)
         self._target_obs = encode_target(self.task)
         return self._obs(), self._info(False)
 
@@ -92,6 +101,8 @@ class SpacecraftReconfigEnv(gym.Env):
         legal = bool(self._mask[i, j, k])
         if legal:
             move = Move.make(self.config.ids[i], self.config.ids[j], k, o)
+            legal = self.arm is None or (bool(self._arm_mask[action]) and self.arm.apply(self.config, move))
+        if legal:
             self.config = self.config.apply_unchecked(move)
         self.steps += 1
         lb = self.task.target.lower_bound(self.config)
@@ -112,13 +123,20 @@ class SpacecraftReconfigEnv(gym.Env):
 
     # -- helpers ----------------------------------------------------------------------------
     def action_masks(self) -> np.ndarray:
-        """Flat legal-action mask (the sb3-contrib MaskablePPO convention)."""
+        """Flat legal-action mask (the sb3-contrib MaskablePPO convention); with ``arm_aware``
+        only the moves the arm can execute from where it stands."""
+        if self.arm is not None:
+            return self._arm_mask
         return np.repeat(self._mask.reshape(-1), NUM_ORIENTATIONS)
 
     def _obs(self) -> dict[str, np.ndarray]:
         assert self.task is not None and self.config is not None
         self._mask = move_mask(self.config)
+        if self.arm is not None:
+            self._arm_mask = self.arm.mask(self.config, self._mask)
         obs = encode_configuration(self.task, self.config)
+        if self.arm is not None:
+            obs["arm_base"] = self.arm.observation()
         obs.update({k: v.copy() for k, v in self._target_obs.items()})
         obs["action_mask"] = self.action_masks().astype(np.int8)
         return obs

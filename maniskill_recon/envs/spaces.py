@@ -9,6 +9,8 @@ Observation (a dict; N modules, E = N target entries, positions sorted by module
   in 0..24 where 24 means "any orientation"
 - ``satisfied`` (E,) 0/1: does the module in the entry's cell satisfy it
 - ``action_mask`` (N*N*6*24,) 0/1: legal actions (layout in :mod:`.action_layout`)
+- ``arm_base`` (2,) int, only with ``arm_aware``: (module position, local face) foot_a stands on,
+  (-1, -1) before the first carry (:mod:`.arm_mask`)
 
 Type indices are only meaningful within one task; a network should compare them (same type or not),
 which is what lets a policy work on type names it never saw.
@@ -27,10 +29,14 @@ from maniskill_recon.model.task import Task
 ANY_ORIENTATION = NUM_ORIENTATIONS
 
 
-def observation_space(n: int) -> spaces.Dict:
+def observation_space(n: int, arm_aware: bool = False) -> spaces.Dict:
     cells = spaces.Box(low=-n, high=n, shape=(n, 3), dtype=np.int64)
+    extra = (
+        {"arm_base": spaces.Box(low=-1, high=max(n, 6) - 1, shape=(2,), dtype=np.int64)} if arm_aware else {}
+    )
     return spaces.Dict(
         {
+            **extra,
             "cells": cells,
             "orientations": spaces.MultiDiscrete(np.full(n, NUM_ORIENTATIONS)),
             "types": spaces.MultiDiscrete(np.full(n, n)),

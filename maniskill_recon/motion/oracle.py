@@ -23,12 +23,14 @@ rounding (1e-15 m), far below any threshold's resolution.
 
 from __future__ import annotations
 
+import heapq
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from maniskill_recon.kinematics import fk_batch
+from maniskill_recon.kinematics.constants import ARM_LENGTH_M
 from maniskill_recon.model import Configuration, Move
 from maniskill_recon.model.lattice import Cell
 from maniskill_recon.model.orientation import ROTATION_FACES
@@ -83,10 +85,30 @@ def _pairs(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return item, cells[item, k]
 
 
+def _codes(cells: np.ndarray) -> np.ndarray:
+    """One integer per cell (cells within +-512 of the base)."""
+    c = cells.astype(np.int64) + 512
+    return (c[:, 0] << 20) | (c[:, 1] << 10) | c[:, 2]
+
+
+def _hit_cells(cells: np.ndarray, sample: np.ndarray, test, stride: int = 4) -> set[Cell]:
+    """The cells of the ``(pair -> cell)`` array ``cells`` for which ``test(pair indices)`` holds
+    at some pair. Two passes with the same answer as one: every ``stride``-th posture first (most
+    cells a path hits, it hits at many postures), then the other pairs of the cells not hit yet."""
+    codes = _codes(cells)
+    first = np.nonzero(sample % stride == 0)[0]
+    hit = first[test(first)]
+    done = np.unique(codes[hit])
+    rest = np.nonzero((sample % stride != 0) & ~np.isin(codes, done))[0]
+    hit = np.concatenate([hit, rest[test(rest)]]) if len(rest) else hit
+    return {tuple(int(v) for v in x) for x in np.unique(cells[hit], axis=0)}
+
+
 def chain_blocked_cells(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M) -> set[Cell]:
     """Cells whose cube the arm's checked segments come closer to than ``margin`` at some posture
     ``q`` (``(N, 5)``, rooted at ``P``): :func:`~maniskill_recon.motion.chain_collides`, per cube."""
     a, b = chain_segments(np.atleast_2d(q))
+    per = a.shape[-2]
     R, t = P[:3, :3], P[:3, 3]
     a, b = (a @ R.T + t).reshape(-1, 3), (b @ R.T + t).reshape(-1, 3)
     lo, hi = _cell_ranges(np.minimum(a, b), np.maximum(a, b), margin)
@@ -94,8 +116,11 @@ def chain_blocked_cells(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_
     if len(item) == 0:
         return set()
     c = cells * L
-    d = segment_box_distance(a[item] - c, b[item] - c, _HALF)
-    return {tuple(int(v) for v in x) for x in np.unique(cells[d < margin], axis=0)}
+
+    def test(k: np.ndarray) -> np.ndarray:
+        return segment_box_distance(a[item[k]] - c[k], b[item[k]] - c[k], _HALF) < margin
+
+    return _hit_cells(cells, item // per, test)
 
 
 def box_blocked_cells(M: np.ndarray, clearance: float, window: np.ndarray) -> set[Cell]:
@@ -111,15 +136,20 @@ def box_blocked_cells(M: np.ndarray, clearance: float, window: np.ndarray) -> se
     if len(item) == 0:
         return set()
     c = cells * L
-    gap = box_box_gap(R[item], centre[item], _HALF, np.eye(3), c, _HALF)
-    inside = window[item]
-    hit = np.where(inside, gap < -DOCK_PENETRATION_M, gap < 0.0)
-    unsure = ~inside & (gap >= 0.0) & (gap < clearance)
-    if unsure.any():
-        u = np.nonzero(unsure)[0]
-        d = box_box_distance(R[item[u]], centre[item[u]], _HALF, np.eye(3), c[u], _HALF)
-        hit[u[d < clearance]] = True
-    return {tuple(int(v) for v in x) for x in np.unique(cells[hit], axis=0)}
+
+    def test(k: np.ndarray) -> np.ndarray:
+        n = item[k]
+        gap = box_box_gap(R[n], centre[n], _HALF, np.eye(3), c[k], _HALF)
+        inside = window[n]
+        hit = np.where(inside, gap < -DOCK_PENETRATION_M, gap < 0.0)
+        unsure = ~inside & (gap >= 0.0) & (gap < clearance)
+        if unsure.any():
+            u = np.nonzero(unsure)[0]
+            d = box_box_distance(R[n[u]], centre[n[u]], _HALF, np.eye(3), c[k[u]], _HALF)
+            hit[u[d < clearance]] = True
+        return hit
+
+    return _hit_cells(cells, item, test)
 
 
 def path_blocked_cells(
@@ -254,23 +284,34 @@ class CarryOracle:
         inv_b = _inverse(P_bases)[:, None, None]
         T_pick = inv_b @ frames[None]  # (B, G, 4 rolls, 4, 4)
         T_place = inv_b @ (M_t @ _inv(M_s)) @ frames[None]
-        keys = np.rint(np.concatenate([T_pick[..., :3, :], T_place[..., :3, :]], axis=-2) * _KEY_SCALE)
-        keys = keys.astype(np.int8).reshape(len(bases) * G * 4, -1)
+        # roll r is roll 0 turned by r quarter turns about the face normal, so roll 0's relative
+        # poses key the situations of all four
+        keys = np.rint(
+            np.concatenate([T_pick[:, :, 0, :3, :], T_place[:, :, 0, :3, :]], axis=-2) * _KEY_SCALE
+        )
+        keys = keys.astype(np.int8).reshape(len(bases) * G, -1)
+        # foot_b never gets farther from foot_a than the chain is long: no IK beyond (no branches)
+        reach = ARM_LENGTH_M + 1e-6
+        near = (np.linalg.norm(T_pick[:, :, 0, :3, 3], axis=-1) <= reach) & (
+            np.linalg.norm(T_place[:, :, 0, :3, 3], axis=-1) <= reach
+        )
         in_foot = _inverse(frames) @ M_s  # (G, 4, 4, 4)
-        branches: list[tuple[float, int, int, _Branch]] = []  # (cost, order, situation index, branch)
-        for n, key in enumerate(keys):
-            got = self._situations.get(key.tobytes())
+        blocks = []  # per (base, grasp): branches by (travel, roll, branch), plan_handling's order
+        for n in np.flatnonzero(near.reshape(-1)).tolist():
+            key = keys[n].tobytes()
+            got = self._situations.get(key)
             if got is None:
-                b, rest = divmod(n, 4 * G)
-                g, r = divmod(rest, 4)
-                source = (CANONICAL_BASE @ T_pick[b, g, r] @ np.array([0.0, 0.0, -_HALF, 1.0]))[:3]
-                got = [
-                    _Branch(c, p, s, in_foot[g, r], source)
-                    for c, p, s in _paths(T_pick[b, g, r], T_place[b, g, r])
-                ]
-                self._situations[key.tobytes()] = got
-            branches += [(br.travel, len(branches) + k, n, br) for k, br in enumerate(got)]
-        branches.sort(key=lambda x: x[:2])
+                b, g = divmod(n, G)
+                source = (CANONICAL_BASE @ T_pick[b, g, 0] @ np.array([0.0, 0.0, -_HALF, 1.0]))[:3]
+                got = sorted(
+                    (c, r, k, _Branch(c, path, sw, in_foot[g, r], source))
+                    for r in range(4)
+                    for k, (c, path, sw) in enumerate(_paths(T_pick[b, g, r], T_place[b, g, r]))
+                )
+                self._situations[key] = got
+            if got:
+                blocks.append([(c, n, r, k, br) for c, r, k, br in got])
+        branches = heapq.merge(*blocks)
         others = np.delete(cells, i, axis=0)
         # the structure's other cells in the canonical frame of each base (a lattice isometry)
         rot = P_bases[:, :3, :3] @ CANONICAL_BASE[:3, :3].T
@@ -278,9 +319,8 @@ class CarryOracle:
         occ: dict[int, frozenset[Cell]] = {}
 
         def generate() -> Iterator[_Candidate]:
-            for cost, _, n, br in branches:
-                b, rest = divmod(n, 4 * G)
-                g, r = divmod(rest, 4)
+            for cost, n, r, _, br in branches:
+                b, g = divmod(n, G)
                 if b not in occ:
                     occ[b] = frozenset(map(tuple, canon[b].tolist()))
                 if br.free(occ[b]):

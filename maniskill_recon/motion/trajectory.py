@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from maniskill_recon.kinematics import MODULE_EDGE_M, ik
+from maniskill_recon.kinematics import MODULE_EDGE_M, ik, ik_batch
+from maniskill_recon.kinematics.closed_form import A4, SINGULAR_TOL_M
 
 _K = np.arange(6)
 
@@ -149,19 +150,32 @@ def interpolate_pose(T0: np.ndarray, T1: np.ndarray, s: float) -> np.ndarray:
     return T
 
 
-def solve_poses(poses: Sequence[np.ndarray], q_ref: ArrayLike, what: str = "pose") -> np.ndarray:
+def _singular(T: np.ndarray) -> np.ndarray:
+    """``(B,)`` whether j1 is free at the poses ``T`` (``(B, 4, 4)``): the wrist centre and
+    foot_b's axis both on foot_a's axis, where IK takes j1 from the reference posture."""
+    w = T[:, :3, 3] + A4 * T[:, :3, 2]
+    u = A4 * T[:, :2, 2]
+    return (w[:, :2] ** 2 + u**2).sum(axis=1) <= SINGULAR_TOL_M * SINGULAR_TOL_M
+
+
+def solve_poses(poses: Sequence[np.ndarray] | np.ndarray, q_ref: ArrayLike, what: str = "pose") -> np.ndarray:
     """IK of each pose, taking the branch nearest the previous solution (``(n, 5)``).
 
     The distance is the plain (unwrapped) joint difference: every joint is limited to at most
     ``[-pi, pi]``, so a joint cannot pass through +-pi and the wrapped distance would be wrong.
+    All poses are solved in one batch; only singular ones (j1 free, taken from the previous
+    solution) are solved one by one.
     """
+    P = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
+    sols, valid = ik_batch(P)
+    singular = _singular(P)
     prev = np.asarray(q_ref, dtype=float).reshape(5)
-    out = np.empty((len(poses), 5))
-    for k, T in enumerate(poses):
-        sols = ik(T, q_ref=prev)
-        if len(sols) == 0:
+    out = np.empty((len(P), 5))
+    for k in range(len(P)):
+        cand = ik(P[k], q_ref=prev) if singular[k] else sols[k][valid[k]]
+        if len(cand) == 0:
             raise ValueError(f"{what} unreachable at step {k}")
-        prev = out[k] = sols[int(np.argmin(np.linalg.norm(sols - prev, axis=1)))]
+        prev = out[k] = cand[int(np.argmin(np.linalg.norm(cand - prev, axis=1)))]
     return out
 
 
@@ -172,7 +186,12 @@ def cartesian_line(T0: np.ndarray, T1: np.ndarray, n: int, q_ref: ArrayLike) -> 
     """
     if n < 2:
         raise ValueError(f"cartesian_line: need n >= 2 poses, got {n}")
-    poses = [interpolate_pose(T0, T1, s) for s in np.linspace(0.0, 1.0, n)]
+    s = np.linspace(0.0, 1.0, n)
+    if np.allclose(T0[:3, :3], T1[:3, :3], atol=1e-12):  # a translation (every line of a carry or walk)
+        poses = np.broadcast_to(np.asarray(T0, dtype=float), (n, 4, 4)).copy()
+        poses[:, :3, 3] = (1.0 - s)[:, None] * T0[:3, 3] + s[:, None] * T1[:3, 3]
+    else:
+        poses = np.stack([interpolate_pose(T0, T1, x) for x in s])
     return solve_poses(poses, q_ref, "cartesian line")
 
 

@@ -1,4 +1,4 @@
-"""``arm_aware``: plans whose every move walker5 can carry out from a base face it can walk to.
+"""``arm_greedy``: plans whose every move walker5 can carry out from a base face it can walk to.
 
 The lattice planners only know which moves are *legal*; this one emits a move only when
 :func:`~maniskill_recon.motion.feasibility.executable` says the arm can do it from a base face
@@ -242,8 +242,8 @@ def _pick(
     return None
 
 
-@register("arm_aware")
-def arm_aware(task: Task, time_limit: float | None = None, seed: int = 0) -> PlanResult:
+@register("arm_greedy")
+def arm_greedy(task: Task, time_limit: float | None = None, seed: int = 0) -> PlanResult:
     """Repair of the ``best`` plan with executable carries, then greedy search (default budget 120 s)."""
     deadline = Deadline(DEFAULT_TIME_LIMIT_S if time_limit is None else time_limit)
     lb = task.lower_bound()
@@ -311,5 +311,5 @@ def arm_aware(task: Task, time_limit: float | None = None, seed: int = 0) -> Pla
     result = Plan(task.name, moves)
     if stopped is not None:
         info.update(stopped=stopped, partial_moves=len(moves), partial_plan=result)
-        return PlanResult("arm_aware", None, lb, False, deadline.elapsed(), expanded, info)
-    return PlanResult("arm_aware", result, lb, len(moves) == lb, deadline.elapsed(), expanded, info)
+        return PlanResult("arm_greedy", None, lb, False, deadline.elapsed(), expanded, info)
+    return PlanResult("arm_greedy", result, lb, len(moves) == lb, deadline.elapsed(), expanded, info)

@@ -1,0 +1,139 @@
+"""The A* over (configuration, arm base): optimal plans, proofs of impossibility, the arm-aware mask."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from maniskill_recon.assets import bundled_task
+from maniskill_recon.envs import BatchedSpacecraftReconfigEnv, SpacecraftReconfigEnv
+from maniskill_recon.model import Configuration
+from maniskill_recon.model.checker import check_plan
+from maniskill_recon.model.task import Target, TargetEntry, Task
+from maniskill_recon.motion.feasibility import executable
+from maniskill_recon.motion.surface_map import SurfaceMap
+from maniskill_recon.planners.arm_search import ArmSearch, arm_aware, relay_orientations
+
+
+def _task(mods, entries, name: str) -> Task:
+    return Task(name, Configuration.from_modules(mods), Target(tuple(TargetEntry(*e) for e in entries)))
+
+
+#: Three modules: a and b swap the cells beside the core (LB 2; no direct swap: a relay is needed).
+SWAP3 = _task(
+    [(0, "core", (0, 0, 0), 0), (1, "a", (1, 0, 0), 0), (2, "b", (0, 1, 0), 0)],
+    [("core", (0, 0, 0), None), ("a", (0, 1, 0), None), ("b", (1, 0, 0), None)],
+    "swap3",
+)
+#: Two modules: walker5 standing on the core cannot handle the module beside it.
+TURN2 = _task(
+    [(0, "core", (0, 0, 0), 0), (1, "a", (1, 0, 0), 0)],
+    [("core", (0, 0, 0), None), ("a", (1, 0, 0), 1)],
+    "turn2",
+)
+
+
+def _replay(task: Task, moves) -> int:
+    config, base, walk = task.initial, None, 0
+    for m in moves:
+        smap = SurfaceMap.build(config) if base is not None else None
+        if smap is not None and base not in smap.graph:
+            base, smap = None, None
+        ok, reason, det = executable(config, m, base, smap)
+        assert ok, reason
+        base, walk, config = det["base_node"], walk + det["walk_steps"], config.apply(m)
+    assert task.target.is_reached(config)
+    return walk
+
+
+def test_small_task_plan_is_optimal_against_brute_force():
+    res = arm_aware(SWAP3, time_limit=120)
+    assert res.plan is not None and res.optimal and check_plan(SWAP3, res.plan).ok
+    assert _replay(SWAP3, res.plan.moves) == res.info["walking_steps"]
+    n = len(res.plan.moves)
+    assert n > SWAP3.lower_bound() == 2  # the relay costs a carry
+    # brute force: no sequence of fewer executable moves (any orientation kept or the target's)
+    search = ArmSearch(SWAP3)
+    p = search.problem
+    frontier = [(p.initial, None)]
+    for _depth in range(n - 1):
+        nxt = []
+        for s, base in frontier:
+            config = p.configuration(s)
+            smap = SurfaceMap.build(config) if base is not None else None
+            for d in (-1, 0, 1):
+                for step in search._steps(s, d):
+                    ok, _, det = executable(config, p.to_move(s, step), base, smap)
+                    if ok:
+                        child = p.apply(s, step)
+                        assert not p.is_goal(child), "a shorter executable plan exists"
+                        nxt.append((child, det["base_node"]))
+        frontier = nxt
+    assert frontier  # the brute force did explore
+
+
+def test_impossible_small_task_is_proven_impossible():
+    res = arm_aware(TURN2, time_limit=60)
+    assert res.plan is None and res.info["exhausted"]
+    assert res.info["reason"].startswith("no executable plan exists (search exhausted,")
+    assert res.info["refused"] > 0
+
+
+def test_time_out_is_not_a_proof():
+    res = arm_aware(bundled_task("line6"), time_limit=0.5)
+    assert res.plan is None and "exhausted" not in res.info
+    assert res.info["stopped"] == "time limit" and "time limit" in res.info["reason"]
+
+
+def test_relay_orientations_turn_half_way():
+    assert relay_orientations(0, set()) == [0]
+    # a half turn (180 deg) target: the quarter turns on the way are offered, the target too
+    half = next(o for o in range(24) if abs(np.trace(_rot(o)) + 1) < 1e-9 and _rot(o)[2, 2] == 1)
+    opts = relay_orientations(0, {half})
+    assert opts[0] == 0 and half in opts and len(opts) == 4
+
+
+def _rot(o: int) -> np.ndarray:
+    from maniskill_recon.model.orientation import ROTATION_MATRICES
+
+    return ROTATION_MATRICES[o]
+
+
+def test_arm_aware_mask_single_and_batched():
+    task = bundled_task("example-L4")
+    env = SpacecraftReconfigEnv(tasks=task, arm_aware=True)
+    obs, _ = env.reset(seed=0)
+    legal = np.repeat(env._mask.reshape(-1), 24)
+    mask = obs["action_mask"].astype(bool)
+    assert tuple(obs["arm_base"]) == (-1, -1)
+    assert 0 < mask.sum() < legal.sum() and not (mask & ~legal).any()
+    # a legal action the arm cannot do is refused like an illegal one (penalty, state kept)
+    refused = int(np.flatnonzero(legal & ~mask)[0])
+    before = env.config
+    _, r, _, _, info = env.step(refused)
+    assert info["illegal"] and env.config == before and r < -1.0 + 1e-9
+    action = int(np.flatnonzero(mask)[0])
+    obs, _, _, _, info = env.step(action)
+    assert not info["illegal"] and obs["arm_base"][0] >= 0
+    batched = BatchedSpacecraftReconfigEnv(num_envs=2, tasks=task, arm_aware=True, seed=0)
+    bobs, _ = batched.reset(seed=0)
+    assert torch.equal(bobs["action_mask"][0], torch.as_tensor(mask))
+    bobs, _, _, _, binfo = batched.step(torch.tensor([action, refused]))
+    assert binfo["illegal"].tolist() == [False, True]
+    assert bobs["arm_base"][0].tolist() == obs["arm_base"].tolist() and bobs["arm_base"][1].tolist() == [
+        -1,
+        -1,
+    ]
+
+
+def test_search_keys_tell_orientations_of_misplaced_modules_apart():
+    """The lattice key ignores a misplaced module's orientation; the arm search must not (what a
+    carry has to turn depends on it)."""
+    from maniskill_recon.planners.arm_search import _Node
+
+    search = ArmSearch(SWAP3)
+    p = search.problem
+    cells = p.initial.cells
+    s0, s1 = p.make_state(cells, (0, 0, 0)), p.make_state(cells, (0, 5, 0))
+    assert s0.key == s1.key
+    assert search.key(_Node(s0, 0.0, 0, None)) != search.key(_Node(s1, 0.0, 0, None))

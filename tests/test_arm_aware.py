@@ -1,5 +1,6 @@
 """Tests of the ``arm_greedy`` planner (every move executable from a walkable base; the fallback
-of ``arm_aware``) and of ``recon bench execution --quick``. CPU only; the feasibility checks make these the slow part."""
+of ``arm_aware``) and of ``recon bench execution --quick``. CPU only; the feasibility checks make
+these the slow part."""
 
 from __future__ import annotations
 

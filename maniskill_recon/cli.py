@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     sb = sub.add_parser("bench", help="run benchmark suites and write leaderboard files")
     sb.add_argument(
         "suite",
-        choices=["planning", "throughput", "execution", "learning", "oracle"],
+        choices=["planning", "throughput", "execution", "learning", "oracle", "arm"],
         help="which benchmark",
     )
     sb.add_argument("--out-dir", default="leaderboard", help="where the leaderboard files go")
@@ -69,6 +69,17 @@ def build_parser() -> argparse.ArgumentParser:
     sx = sb.add_argument_group("execution")
     sx.add_argument(
         "--exec-tasks", default="default16", help="bundled tasks to plan and execute (comma-separated)"
+    )
+    sx.add_argument(
+        "--suites",
+        default="bundled,scramble16,unseen16,reshape16,small",
+        help="recon bench arm: suites to run (comma-separated)",
+    )
+    sx.add_argument(
+        "--bundled-walking",
+        choices=["physical", "kinematic"],
+        default="physical",
+        help="recon bench arm: simulate the walks of the bundled suite's plans too (default) or not",
     )
     sl = sb.add_argument_group("learning")
     sl.add_argument("--algos", default="a3c,ppo,sac", help="RL algorithms (each from scratch and from IL)")
@@ -172,6 +183,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from maniskill_recon.bench.learning import run_learning_bench
 
         return run_learning_bench(args, sys.argv)
+    if args.suite == "arm":
+        from maniskill_recon.bench.arm_planning import run_arm_planning_bench
+
+        return run_arm_planning_bench(args, sys.argv)
     if args.suite == "oracle":
         from maniskill_recon.bench.oracle import run_oracle_bench
 

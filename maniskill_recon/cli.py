@@ -20,6 +20,16 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"recon: error: {message}\n")
 
 
+def _non_negative(value: str) -> float:
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {value!r}") from None
+    if not x >= 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0: {value!r}")
+    return x
+
+
 def _positive(value: str) -> float:
     try:
         x = float(value)
@@ -57,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     sb = sub.add_parser("bench", help="run benchmark suites and write leaderboard files")
     sb.add_argument(
         "suite",
-        choices=["planning", "throughput", "execution", "learning", "oracle", "arm"],
+        choices=["planning", "throughput", "execution", "learning", "oracle", "arm", "robustness"],
         help="which benchmark",
     )
     sb.add_argument("--out-dir", default="leaderboard", help="where the leaderboard files go")
@@ -80,6 +90,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["physical", "kinematic"],
         default="physical",
         help="recon bench arm: simulate the walks of the bundled suite's plans too (default) or not",
+    )
+    sx.add_argument(
+        "--init-noise",
+        type=_non_negative,
+        default=0.01,
+        help="recon bench robustness: joint noise (rad) at every episode's start (seeds: --seeds)",
     )
     sl = sb.add_argument_group("learning")
     sl.add_argument("--algos", default="a3c,ppo,sac", help="RL algorithms (each from scratch and from IL)")
@@ -104,6 +120,13 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("plan", help="recon-plan/1 file")
     se.add_argument("--video", help="write an mp4 of what is simulated (carries and walks) here")
     se.add_argument("--report", help="write the execution report JSON here (atomically)")
+    se.add_argument("--seed", type=int, default=0, help="seed of the start perturbations (default 0)")
+    se.add_argument(
+        "--init-noise",
+        type=_non_negative,
+        default=0.0,
+        help="std (rad) of Gaussian noise on the joints at the start of every episode (default 0)",
+    )
     se.add_argument(
         "--walking",
         choices=["physical", "kinematic"],
@@ -183,6 +206,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from maniskill_recon.bench.learning import run_learning_bench
 
         return run_learning_bench(args, sys.argv)
+    if args.suite == "robustness":
+        from maniskill_recon.bench.robustness import run_robustness_bench
+
+        return run_robustness_bench(args, sys.argv)
     if args.suite == "arm":
         from maniskill_recon.bench.arm_planning import run_arm_planning_bench
 
@@ -231,7 +258,15 @@ def _cmd_execute(args: argparse.Namespace) -> int:
     task, plan = _load_task_and_plan(args)
     from maniskill_recon.sim.execute import execute_plan  # loads SAPIEN: only after the input is good
 
-    result = execute_plan(task, plan, video=args.video, report=args.report, walking=args.walking)
+    result = execute_plan(
+        task,
+        plan,
+        video=args.video,
+        report=args.report,
+        walking=args.walking,
+        seed=args.seed,
+        init_noise=args.init_noise,
+    )
     if result["failed_move"] is not None:
         print(f"move {result['failed_move']}: {result['reason']}", file=sys.stderr)
         return EXIT_BAD_PLAN

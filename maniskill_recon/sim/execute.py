@@ -155,10 +155,27 @@ def _motion_error(res: dict[str, Any]) -> str | None:
     return None
 
 
-def _make(env_id: str, frames: list | None, **kwargs: Any) -> gym.Env:
+class Perturbation:
+    """Gaussian joint noise (std ``init_noise`` rad) on the start of every episode, each episode
+    reset with its own seed drawn from ``seed``: the robustness runs (``--seed``, ``--init-noise``)."""
+
+    def __init__(self, seed: int = 0, init_noise: float = 0.0) -> None:
+        if init_noise < 0.0:
+            raise ValueError(f"init_noise must be >= 0, got {init_noise}")
+        self.seed, self.init_noise, self.episodes = seed, init_noise, 0
+
+    def next_seed(self) -> int:
+        self.episodes += 1
+        return self.seed * 100_000 + self.episodes
+
+
+_NO_NOISE = Perturbation()
+
+
+def _make(env_id: str, frames: list | None, noise: float = 0.0, **kwargs: Any) -> gym.Env:
     return gym.make(
         env_id,
-        robot_init_qpos_noise=0.0,
+        robot_init_qpos_noise=noise,
         control_mode="pd_joint_pos_vel",
         obs_mode="none",
         render_mode="rgb_array" if frames is not None else None,
@@ -167,14 +184,25 @@ def _make(env_id: str, frames: list | None, **kwargs: Any) -> gym.Env:
     )
 
 
-def _carry(task: Task, config: Configuration, setup: HandlingSetup, frames: list | None) -> dict[str, Any]:
+def _carry(
+    task: Task,
+    config: Configuration,
+    setup: HandlingSetup,
+    frames: list | None,
+    perturb: Perturbation = _NO_NOISE,
+) -> dict[str, Any]:
     """One physical handling episode; returns its measurements and the modules' final poses."""
     env = _make(
-        ENV_ID, frames, task=Task(task.name, config, task.target), move=setup.move, base_face=setup.base
+        ENV_ID,
+        frames,
+        perturb.init_noise,
+        task=Task(task.name, config, task.target),
+        move=setup.move,
+        base_face=setup.base,
     )
     try:
         u = env.unwrapped
-        env.reset(seed=0)
+        env.reset(seed=perturb.next_seed())
         assert (u.setup.base, u.setup.grasp_face, u.setup.roll) == (setup.base, setup.grasp_face, setup.roll)
         carried = f"module_{setup.move.module}"
         ends = (u.carried.pose.p[0].numpy().astype(float), setup.goal_pose[:3, 3])
@@ -201,7 +229,9 @@ def _carry(task: Task, config: Configuration, setup: HandlingSetup, frames: list
         env.close()
 
 
-def _swing_runner(task: Task, config: Configuration, frames: list | None) -> Run:
+def _swing_runner(
+    task: Task, config: Configuration, frames: list | None, perturb: Perturbation = _NO_NOISE
+) -> Run:
     """``walking.walk``'s ``run``: one ``SpacecraftWalkStep-v1`` episode per swing; a foot that
     ends off its foothold (2 mm / 0.5 deg) raises :class:`WalkError`."""
 
@@ -209,6 +239,7 @@ def _swing_runner(task: Task, config: Configuration, frames: list | None) -> Run
         env = _make(
             WALK_ENV_ID,
             frames,
+            perturb.init_noise,
             task=Task(task.name, config, task.target),
             base_pose=root,
             init_qpos=q0,
@@ -217,7 +248,7 @@ def _swing_runner(task: Task, config: Configuration, frames: list | None) -> Run
         )
         try:
             u = env.unwrapped
-            env.reset(seed=0)
+            env.reset(seed=perturb.next_seed())
             start = root @ fk(q0)
             stand, lift_from = module_under(config, root), module_under(config, start)
             land_on = module_under(config, target) if dock else None
@@ -345,8 +376,13 @@ def execute_plan(
     video: str | os.PathLike[str] | None = None,
     report: str | os.PathLike[str] | None = None,
     walking: str = "physical",
+    seed: int = 0,
+    init_noise: float = 0.0,
 ) -> dict[str, Any]:
     """Execute ``plan`` move by move (see the module docstring) and return the report dict.
+
+    ``init_noise`` (rad, default 0): Gaussian noise on the joints at the start of every episode
+    (carries and swings), drawn per episode from ``seed``: what the robustness table measures.
 
     ``report["success"]``: every move executed and every target module within 2 mm and 0.5 deg of
     its lattice pose. On the first failing move the run stops: ``failed_move``/``reason`` say which
@@ -360,7 +396,7 @@ def execute_plan(
     # caches, the task) keeps those collections from walking it again for every move
     gc.freeze()
     try:
-        return _execute_plan(task, plan, video, report, walking == "physical")
+        return _execute_plan(task, plan, video, report, walking == "physical", Perturbation(seed, init_noise))
     finally:
         gc.unfreeze()
 
@@ -371,6 +407,7 @@ def _execute_plan(
     video: str | os.PathLike[str] | None,
     report: str | os.PathLike[str] | None,
     physical: bool,
+    perturb: Perturbation,
 ) -> dict[str, Any]:
     os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))  # SAPIEN wants one
     config = task.initial
@@ -397,7 +434,7 @@ def _execute_plan(
         row.update(base=list(setup.base), grasp_face=setup.grasp_face, roll=setup.roll)
         walk_stats = new_stats(det["walk"])
         if q is not None and smap is not None:
-            run = _swing_runner(task, config, frames) if physical else None
+            run = _swing_runner(task, config, frames, perturb) if physical else None
             try:
                 q, root, walk_stats = walk(config, smap, det["walk"], q, root, run)
                 assert np.allclose(root, setup.base_pose), "the walk must end on the carry's base frame"
@@ -415,7 +452,7 @@ def _execute_plan(
                 break
         _summarise_walk(walk_stats)
         row["walk"] = walk_stats
-        res = _carry(task, config, setup, frames)
+        res = _carry(task, config, setup, frames, perturb)
         row.update({k: v for k, v in res.items() if k not in ("poses", "q_end", "docked")})
         row["wall_time_s"] = time.perf_counter() - t0
         for mid, T in zip(config.ids, res["poses"], strict=True):
@@ -442,6 +479,8 @@ def _execute_plan(
         format="recon-execution/1",
         task=task.name,
         walking="physical" if physical else "kinematic",
+        seed=perturb.seed,
+        init_noise_rad=perturb.init_noise,
         success=failed is None and final["within_tolerance"],
         moves_total=len(plan.moves),
         moves_done=sum(m["success"] for m in moves),

@@ -25,7 +25,7 @@ SWAP3 = _task(
     [("core", (0, 0, 0), None), ("a", (0, 1, 0), None), ("b", (1, 0, 0), None)],
     "swap3",
 )
-#: Two modules: walker5 standing on the core cannot handle the module beside it.
+#: Two modules: the module beside the core turned in place (impossible without swing detours).
 TURN2 = _task(
     [(0, "core", (0, 0, 0), 0), (1, "a", (1, 0, 0), 0)],
     [("core", (0, 0, 0), None), ("a", (1, 0, 0), 1)],
@@ -72,11 +72,21 @@ def test_small_task_plan_is_optimal_against_brute_force():
     assert frontier  # the brute force did explore
 
 
-def test_impossible_small_task_is_proven_impossible():
+def test_impossible_small_task_is_proven_impossible(monkeypatch):
+    """With straight swings only, walker5 standing on the core cannot turn the module beside it:
+    the search exhausts its move model and says so. With the via-posture detours it can (3 carries)."""
+    import maniskill_recon.motion.feasibility as feasibility
+    from maniskill_recon.motion.oracle import CarryOracle
+
+    monkeypatch.setattr(feasibility, "ORACLE", CarryOracle(detour=False))
     res = arm_aware(TURN2, time_limit=60)
     assert res.plan is None and res.info["exhausted"]
     assert res.info["reason"].startswith("no executable plan exists (search exhausted,")
     assert res.info["refused"] > 0
+    monkeypatch.undo()
+    res = arm_aware(TURN2, time_limit=60)
+    assert res.plan is not None and res.optimal and check_plan(TURN2, res.plan).ok
+    assert _replay(TURN2, res.plan.moves) == res.info["walking_steps"]
 
 
 def test_time_out_is_not_a_proof():

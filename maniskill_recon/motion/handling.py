@@ -11,7 +11,7 @@ with the least joint travel wins, so the choice is deterministic.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -34,7 +34,7 @@ from maniskill_recon.motion.surface_map import (
     face_frame,
     joint_positions,
 )
-from maniskill_recon.motion.trajectory import HandlingPath, cartesian_line, handling_path
+from maniskill_recon.motion.trajectory import HandlingPath, cartesian_line, handling_path, translated
 
 L = MODULE_EDGE_M
 _HALF = L / 2
@@ -91,7 +91,7 @@ class HandlingSetup:
     local face foot_b docks on (free before and after the move). ``grasp_frames``: the 4 foot
     frames on it at the pick (one per 90-degree roll); ``module_in_foot[r]``: the module's pose in
     foot_b's frame when latched with roll ``r``. ``path``: the Fig. 11 handling path (foot_a frame)
-    with roll ``roll``; ``durations``: its (retreat, swing, dock) times in seconds.
+    with roll ``roll``; ``durations``: its retreat, swing segment(s) and dock times in seconds.
     """
 
     move: Move
@@ -104,7 +104,7 @@ class HandlingSetup:
     grasp_frames: np.ndarray
     module_in_foot: np.ndarray
     path: HandlingPath
-    durations: tuple[float, float, float]
+    durations: tuple[float, ...]
 
     @property
     def init_qpos(self) -> np.ndarray:
@@ -239,13 +239,24 @@ def dense_line(
         n = int(np.ceil((n - 1) * 1.2 * step / SWEEP_STEP_M)) + 1
 
 
-def _paths(
-    T_pick: np.ndarray, T_place: np.ndarray
-) -> list[tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray], HandlingPath, np.ndarray]]:
-    """``(joint travel, (retreat, swing, dock) samples, path, swing samples)`` of the Fig. 11 path
-    from every IK branch at the pick (none when the place pose is out of reach or IK fails along
-    the lines). The swing is sampled by :func:`swept_samples` so that nothing passes between two
-    of its samples."""
+def swing_samples(path: HandlingPath) -> np.ndarray:
+    """The swing's collision samples: each straight joint-space segment between its knots sampled
+    by :func:`swept_samples` so that nothing passes between two samples."""
+    knots = path.swing_knots
+    parts = [
+        swept_samples(a, b, PAYLOAD_REACH_M, SWEEP_STEP_M) for a, b in zip(knots[:-1], knots[1:], strict=True)
+    ]
+    return np.concatenate([parts[0], *[p[1:] for p in parts[1:]]])
+
+
+def _travel(path: HandlingPath, swing: np.ndarray) -> float:
+    return float(np.abs(np.diff(np.concatenate([path.retreat, swing, path.dock]), axis=0)).sum())
+
+
+def _paths(T_pick: np.ndarray, T_place: np.ndarray) -> list[tuple[float, HandlingPath, np.ndarray]]:
+    """``(joint travel, path, swing samples)`` of the Fig. 11 path from every IK branch at the
+    pick (none when the place pose is out of reach or IK fails along the lines), with the
+    straight joint-space swing."""
     out = []
     if len(ik(T_place)) == 0:
         return out
@@ -254,10 +265,40 @@ def _paths(
             path = handling_path(T_pick, T_place, d=L, q_start=q0)
         except ValueError:
             continue
-        swing = swept_samples(path.q_key[1], path.q_key[2], PAYLOAD_REACH_M, SWEEP_STEP_M)
-        travel = float(np.abs(np.diff(np.concatenate([path.retreat, swing, path.dock]), axis=0)).sum())
-        out.append((travel, path, swing))
+        swing = swing_samples(path)
+        out.append((_travel(path, swing), path, swing))
     return out
+
+
+#: How far beyond P1 / P2 a detour raises the carried module along the interface normals.
+DETOUR_LIFTS_M = (L, 2 * L)
+
+
+def detours(path: HandlingPath) -> list[tuple[float, HandlingPath, np.ndarray]]:
+    """The via-posture variants of a straight handling path, for when its swing collides: the
+    swing raised by each of :data:`DETOUR_LIFTS_M` at both ends (vias: IK of P1 and P2 moved out
+    along their normals, on the path's branch), and the swing through the upright arm (pitch
+    joints at zero, the roll joints half-way). ``(joint travel, path, swing samples)`` each, for
+    the lifts whose IK holds."""
+    out = []
+    P1, P2 = path.poses[1], path.poses[2]
+    for h in DETOUR_LIFTS_M:
+        try:
+            up = cartesian_line(P1, translated(P1, h * P1[:3, 2]), 11, path.q_key[1])[-1]
+            down = cartesian_line(P2, translated(P2, h * P2[:3, 2]), 11, path.q_key[2])[-1]
+        except ValueError:
+            continue
+        out.append(replace(path, vias=np.stack([up, down])))
+    mid = (path.q_key[1] + path.q_key[2]) / 2
+    out.append(replace(path, vias=np.array([[mid[0], 0.0, 0.0, 0.0, mid[4]]])))
+    return [(_travel(p, sw), p, sw) for p in out for sw in [swing_samples(p)]]
+
+
+def durations_of(path: HandlingPath) -> tuple[float, ...]:
+    """Segment times: retreat, each swing segment, dock (:func:`_duration` each)."""
+    knots = path.swing_knots
+    swings = [_duration(np.stack([a, b])) for a, b in zip(knots[:-1], knots[1:], strict=True)]
+    return (_duration(path.retreat), *swings, _duration(path.dock))
 
 
 def plan_handling(
@@ -325,8 +366,15 @@ def plan_handling(
 
     chosen = next(filter(clear, candidates), None)
     if chosen is None:
+        # every straight swing collides: the same candidates with their via-posture detours
+        rerouted: list[tuple] = []
+        for c in candidates:
+            for cost, p, sw in detours(c[2]):
+                rerouted.append((cost, len(rerouted), p, sw, c[4]))
+        rerouted.sort(key=lambda c: c[:2])
+        chosen = next(filter(clear, rerouted), None)
+    if chosen is None:
         raise ValueError(f"no base face from which walker5 can carry out {move} without collisions")
     _, _, path, swing, (base, P_base, g, frames, r) = chosen
     in_foot = np.stack([_inv(F) @ M_s for F in frames])
-    durations = (_duration(path.retreat), _duration(swing), _duration(path.dock))
-    return HandlingSetup(move, i, base, g, r, P_base, M_t, frames, in_foot, path, durations)
+    return HandlingSetup(move, i, base, g, r, P_base, M_t, frames, in_foot, path, durations_of(path))

@@ -40,12 +40,13 @@ from maniskill_recon.motion.handling import (
     DOCK_WINDOW_M,
     HandlingSetup,
     L,
-    _duration,
     _inv,
     _links_clear_of,
     _neighbour,
     _paths,
     dense_line,
+    detours,
+    durations_of,
     pose_matrix,
 )
 from maniskill_recon.motion.self_collision import self_collides
@@ -187,6 +188,13 @@ class _Branch:
     in_foot: np.ndarray
     source: np.ndarray  # canonical centre of the module at the pick
     tiers: list[frozenset[Cell] | None] = field(default_factory=list)
+    _detours: list[_Branch] | None = None
+
+    def detours(self) -> list[_Branch]:
+        """The via-posture variants of this path (:func:`~maniskill_recon.motion.handling.detours`)."""
+        if self._detours is None:
+            self._detours = [_Branch(c, p, sw, self.in_foot, self.source) for c, p, sw in detours(self.path)]
+        return self._detours
 
     def tier(self, k: int) -> frozenset[Cell] | None:
         """Blocked cells of tier 0 (coarse samples) or 1 (every dense sample); None: never free."""
@@ -234,11 +242,13 @@ class _Candidate:
 class CarryOracle:
     """:func:`~maniskill_recon.motion.handling.plan_handling` answered from memoised blocked-cell
     sets (see the module docstring). One instance may serve any number of configurations and
-    tasks; :data:`ORACLE` is the shared one.
+    tasks; :data:`ORACLE` is the shared one. ``detour=False``: straight swings only (plan_handling's
+    first pass), for comparisons.
     """
 
-    def __init__(self) -> None:
-        self._situations: dict[bytes, list[_Branch]] = {}
+    def __init__(self, detour: bool = True) -> None:
+        self._situations: dict[bytes, list] = {}
+        self.detour = detour
         self.checks = 0
 
     def __len__(self) -> int:
@@ -318,14 +328,29 @@ class CarryOracle:
         canon = np.rint(np.einsum("bkj,bji->bki", others[None] - b_cells[:, None], rot)).astype(int)
         occ: dict[int, frozenset[Cell]] = {}
 
+        def candidate(cost: float, n: int, r: int, br: _Branch) -> _Candidate | None:
+            b, g = divmod(n, G)
+            if b not in occ:
+                occ[b] = frozenset(map(tuple, canon[b].tolist()))
+            if not br.free(occ[b]):
+                return None
+            p, f = bases[b]
+            return _Candidate(cost, (config.ids[p], f), P_bases[b], grasps[g], r, frames[g], br)
+
         def generate() -> Iterator[_Candidate]:
+            straight = []
             for cost, n, r, _, br in branches:
-                b, g = divmod(n, G)
-                if b not in occ:
-                    occ[b] = frozenset(map(tuple, canon[b].tolist()))
-                if br.free(occ[b]):
-                    p, f = bases[b]
-                    yield _Candidate(cost, (config.ids[p], f), P_bases[b], grasps[g], r, frames[g], br)
+                straight.append((n, r, br))
+                if (c := candidate(cost, n, r, br)) is not None:
+                    yield c
+            if not self.detour:
+                return
+            # then (plan_handling's second pass) their via-posture detours, in its order
+            variants = [(n, r, d) for n, r, br in straight for d in br.detours()]
+            rerouted = sorted((d.travel, k, n, r, d) for k, (n, r, d) in enumerate(variants))
+            for cost, _, n, r, br in rerouted:
+                if (c := candidate(cost, n, r, br)) is not None:
+                    yield c
 
         return generate(), i, M_s, M_t
 
@@ -341,10 +366,9 @@ class CarryOracle:
             raise ValueError(f"no base face from which walker5 can carry out {move} without collisions")
         br = chosen.branch
         in_foot = np.stack([_inv(F) @ M_s for F in chosen.frames])
-        durations = (_duration(br.path.retreat), _duration(br.swing), _duration(br.path.dock))
         return HandlingSetup(
             move, i, chosen.base, chosen.grasp, chosen.roll, chosen.P_base, M_t, chosen.frames, in_foot,
-            br.path, durations,
+            br.path, durations_of(br.path),
         )  # fmt: skip
 
     def bases(self, config: Configuration, move: Move) -> dict[tuple[int, int], float]:

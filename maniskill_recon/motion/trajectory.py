@@ -12,7 +12,7 @@ All poses are foot_b in foot_a's frame, as taken by :func:`~maniskill_recon.kine
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -213,6 +213,13 @@ class HandlingPath:
     q_key: np.ndarray
     retreat: np.ndarray
     dock: np.ndarray
+    #: ``(k, 5)`` via postures of the swing ``P1 -> P2`` (none: the straight joint-space swing).
+    vias: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+
+    @property
+    def swing_knots(self) -> np.ndarray:
+        """The swing's joint waypoints: P1, the vias, P2 (straight in joint space between them)."""
+        return np.concatenate([self.q_key[1:2], self.vias, self.q_key[2:3]])
 
     def waypoints(self) -> np.ndarray:
         """All joint waypoints in order: the retreat line, then the dock line (the swing joins them)."""
@@ -235,13 +242,16 @@ class HandlingPath:
         qdd = d2qds2 * sd[:, None] ** 2 + dqds * sdd[:, None]
         return JointTrajectory(t, q, qd, qdd)
 
-    def trajectory(
-        self, dt: float = 0.05, durations: tuple[float, float, float] = (2.0, 4.0, 2.0)
-    ) -> JointTrajectory:
-        """Full joint trajectory: retreat line, joint-space quintic swing ``P1 -> P2``, dock line."""
+    def trajectory(self, dt: float = 0.05, durations: Sequence[float] = (2.0, 4.0, 2.0)) -> JointTrajectory:
+        """Full joint trajectory: retreat line, joint-space quintic swing ``P1 -> P2`` (one segment
+        per via, at rest at each), dock line. ``durations``: retreat, each swing segment, dock."""
+        if len(durations) != len(self.vias) + 3:
+            raise ValueError(
+                f"{len(self.vias)} vias need {len(self.vias) + 3} durations, got {len(durations)}"
+            )
         retreat = self._line(0, 1, durations[0], dt, self.q_key[0])
-        swing = joint_trajectory(self.q_key[1:3], [durations[1]], dt)
-        dock = self._line(2, 3, durations[2], dt, self.q_key[2])
+        swing = joint_trajectory(self.swing_knots, list(durations[1:-1]), dt)
+        dock = self._line(2, 3, durations[-1], dt, self.q_key[2])
         return retreat.then(swing).then(dock)
 
 

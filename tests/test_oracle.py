@@ -114,3 +114,23 @@ def test_warm_checks_reuse_the_memo_and_errors_are_plan_handlings():
     rng = random.Random(0)
     bad = rng.choice([m for m in config.legal_moves() if m.module != move.module])
     assert same_answer(_answer(plan_handling, config, bad), _answer(oracle.plan, config, bad))
+
+
+def test_via_posture_detour_when_every_straight_swing_collides():
+    """The module beside the core moved to the cell beside it: no straight swing from the core is
+    free, a raised detour is; the oracle and plan_handling agree, and the trajectory passes through
+    the vias."""
+    from maniskill_recon.model import Move
+
+    config = Configuration.from_modules([(0, "core", (0, 0, 0), 0), (1, "a", (1, 0, 0), 0)])
+    move = Move.make(1, 0, 1, 0)
+    with pytest.raises(ValueError, match="without collisions"):
+        CarryOracle(detour=False).plan(config, move)
+    setup = CarryOracle().plan(config, move)
+    assert len(setup.path.vias) > 0 and len(setup.durations) == len(setup.path.vias) + 3
+    assert same_answer(setup, plan_handling(config, move))
+    traj = setup.path.trajectory(0.05, setup.durations)
+    for via in setup.path.vias:
+        assert np.abs(traj.q - via).max(axis=1).min() < 1e-6  # at rest on each via
+    with pytest.raises(ValueError, match="durations"):
+        setup.path.trajectory(0.05, (1.0, 1.0, 1.0))

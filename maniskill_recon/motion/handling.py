@@ -5,7 +5,9 @@ grasps, the roll and IK branch, and the joint path along the handling path of th
 (retreat along the grasped interface normal, swing, dock along the target normal): every candidate is
 checked for IK along the whole path and for collisions (links against the other modules and the
 carried module, the arm against itself, the carried module against the structure); the candidate
-with the least joint travel wins, so the choice is deterministic.
+with the least joint travel wins, so the choice is deterministic. When every straight joint-space
+swing collides, the swing may pass through via postures (raised at both ends, or through the upright
+arm): :func:`detours`.
 """
 
 from __future__ import annotations
@@ -308,8 +310,10 @@ def plan_handling(
 
     Every free face of the structure that stays free after the move (or only ``base_face``) is
     tried with every grasp face, foot_b roll and IK branch at the pick; a candidate needs a Fig. 11
-    path whose IK never fails and that is collision-free (:func:`_collides`). The arm does not
-    walk: a move that no single base face serves is refused. The least joint travel wins (ties:
+    path whose IK never fails and that is collision-free (:func:`_collides`). When no candidate's
+    straight swing is free, a second pass tries the same candidates with their via-posture
+    detours (:func:`detours`). The arm does not walk: a move that no single base face serves is
+    refused. The least joint travel wins (ties:
     id/face/roll/branch order), so the choice is deterministic. Raises ``ValueError`` when the
     move is illegal or no candidate works.
     """

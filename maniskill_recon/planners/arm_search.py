@@ -35,7 +35,7 @@ exists in it (``info["exhausted"]``), which is a different answer from a time-ou
 The search commits to the order in which it satisfies entries and backs out of a dead end only
 through the queue, which at 6 and more modules is slow (a last module that cannot be docked once
 its neighbours are in place costs thousands of relay checks); so when it neither finds a plan nor
-exhausts the model within half the budget, the greedy repair of a lattice plan
+exhausts the model within half the budget (15% above 6 modules), the greedy repair of a lattice plan
 (:mod:`.arm_aware`, ``arm_greedy``) gets the rest of the budget.
 """
 
@@ -65,8 +65,11 @@ WALK_WEIGHT = 1e-3
 EXACT_MODULES = 6
 #: The heuristic's weight above that (bounded-suboptimal: at most this many times the optimum).
 LARGE_WEIGHT = 3.0
-#: Share of the budget the A* gets before the greedy repair takes over (see :func:`arm_aware`).
+#: Share of the budget the A* gets before the greedy repair takes over (see :func:`arm_aware`):
+#: half up to :data:`EXACT_MODULES` modules (where it may prove optimality or impossibility), a
+#: short first try above (the greedy repair finds long plans faster there).
 SEARCH_SHARE = 0.5
+LARGE_SEARCH_SHARE = 0.15
 
 
 def _angle(a: int, b: int) -> float:
@@ -309,13 +312,15 @@ def arm_aware(
     max_states: int | None = None,
 ) -> PlanResult:
     """The A* (default budget 120 s); when it neither finds a plan nor exhausts the move model
-    within :data:`SEARCH_SHARE` of the budget, the greedy repair (``arm_greedy``) gets the rest.
+    within :data:`SEARCH_SHARE` (above 6 modules :data:`LARGE_SEARCH_SHARE`) of the budget, the
+    greedy repair (``arm_greedy``) gets the rest.
     ``info["method"]`` says which answered."""
     deadline = Deadline(DEFAULT_TIME_LIMIT_S if time_limit is None else time_limit)
     budget = deadline.remaining() or 0.0
     search = ArmSearch(task, weight, max_states)
     lb = task.lower_bound()
-    goal, info = search.run(Deadline(SEARCH_SHARE * budget))
+    share = SEARCH_SHARE if len(task.initial) <= EXACT_MODULES else LARGE_SEARCH_SHARE
+    goal, info = search.run(Deadline(share * budget))
     info.update(
         weight=search.weight, feasibility_checks=search.checks, refused=search.refused, method="astar"
     )

@@ -51,3 +51,35 @@ def test_quick_benchmarks_run_and_write_nothing(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "reshape16" in out and "SyncVectorEnv" in out
     assert list(tmp_path.iterdir()) == []
+
+
+def test_arm_and_robustness_benchmarks_quick(tmp_path, capsys):
+    """The executable-planning and robustness benches plan, execute and report (quick: nothing written)."""
+    assert main(["bench", "arm", "--quick", "--out-dir", str(tmp_path)]) == 0
+    assert "'solved': True" in capsys.readouterr().out
+    assert main(["bench", "robustness", "--quick", "--out-dir", str(tmp_path)]) == 0
+    assert "'successes': 2" in capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_arm_bench_summary_counts_solved_and_impossible():
+    from maniskill_recon.bench.arm_planning import summarise as arm_summary
+
+    rows = [
+        dict(
+            solved=True,
+            impossible=False,
+            optimal=True,
+            carries=4,
+            lb=2,
+            walking_steps=3,
+            plan_s=1.0,
+            executed=True,
+        ),
+        dict(
+            solved=False, impossible=True, optimal=False, carries=None, lb=1, walking_steps=None, plan_s=3.0
+        ),
+    ]
+    row = arm_summary("small", rows)
+    assert row["solved_pct"] == 50.0 and row["impossible_pct"] == 50.0 and row["carries_per_lb"] == 2.0
+    assert row["executed_pct"] == 100.0 and row["plan_s_median"] == 2.0

@@ -303,6 +303,36 @@ def durations_of(path: HandlingPath) -> tuple[float, ...]:
     return (_duration(path.retreat), *swings, _duration(path.dock))
 
 
+def move_options(
+    config: Configuration, move: Move, base_face: tuple[int, int] | None = None
+) -> tuple[int, tuple[int, int, int], list[int], np.ndarray, np.ndarray, list[tuple[int, int]]]:
+    """What a carry of ``move`` may use: ``(module position, its cell, grasp faces free before and
+    after, its pose before, its pose after, base faces (position, local face))``; the bases are the
+    free faces of the other modules that stay free after the move (or only ``base_face``). Raises
+    ``ValueError`` for an illegal move or a ``base_face`` that is not such a face."""
+    after = config.apply(move)  # raises ValueError for an illegal move
+    i = config.ids.index(move.module)
+    start, dest, o_s, o_t = config.cells[i], after.cells[i], config.orientations[i], after.orientations[i]
+    grasps = [
+        g
+        for g in range(6)
+        if _neighbour(start, ROTATION_FACES[o_s][g]) not in config.cells
+        and _neighbour(dest, ROTATION_FACES[o_t][g]) not in after.cells
+    ]
+    occupied = set(config.cells) | set(after.cells)
+    bases = [
+        (p, f)
+        for p in range(len(config))
+        for f in range(6)
+        if p != i
+        and _neighbour(config.cells[p], ROTATION_FACES[config.orientations[p]][f]) not in occupied
+        and (base_face is None or (config.ids[p], f) == tuple(base_face))
+    ]
+    if not bases:
+        raise ValueError(f"base face {base_face} is not a free face of a module that stays put")
+    return i, start, grasps, pose_matrix(start, o_s), pose_matrix(dest, o_t), bases
+
+
 def plan_handling(
     config: Configuration, move: Move, base_face: tuple[int, int] | None = None
 ) -> HandlingSetup:
@@ -317,33 +347,15 @@ def plan_handling(
     id/face/roll/branch order), so the choice is deterministic. Raises ``ValueError`` when the
     move is illegal or no candidate works.
     """
-    after = config.apply(move)  # raises ValueError for an illegal move
-    i = config.ids.index(move.module)
-    start, dest, o_s, o_t = config.cells[i], after.cells[i], config.orientations[i], after.orientations[i]
-    grasps = [
-        g
-        for g in range(6)
-        if _neighbour(start, ROTATION_FACES[o_s][g]) not in config.cells
-        and _neighbour(dest, ROTATION_FACES[o_t][g]) not in after.cells
-    ]
-    M_s, M_t = pose_matrix(start, o_s), pose_matrix(dest, o_t)
+    i, start, grasps, M_s, M_t, bases = move_options(config, move, base_face)
     obstacles = np.array([c for n, c in enumerate(config.cells) if n != i], dtype=float) * L
-    occupied = set(config.cells) | set(after.cells)
-    bases = [
-        (p, f)
-        for p in range(len(config))
-        for f in range(6)
-        if p != i
-        and _neighbour(config.cells[p], ROTATION_FACES[config.orientations[p]][f]) not in occupied
-        and (base_face is None or (config.ids[p], f) == tuple(base_face))
-    ]
-    if not bases:
-        raise ValueError(f"base face {base_face} is not a free face of a module that stays put")
     candidates = []
     for p, f in bases:
         P_base = face_frame(config.cells[p], ROTATION_FACES[config.orientations[p]][f])
         for g in grasps:
-            frames = np.stack([face_frame(start, ROTATION_FACES[o_s][g], r) for r in range(4)])
+            frames = np.stack(
+                [face_frame(start, ROTATION_FACES[config.orientations[i]][g], r) for r in range(4)]
+            )
             for r in range(4):
                 T_pick, T_place = _inv(P_base) @ frames[r], _inv(P_base) @ M_t @ _inv(M_s) @ frames[r]
                 for cost, path, swing in _paths(T_pick, T_place):

@@ -42,12 +42,11 @@ from maniskill_recon.motion.handling import (
     L,
     _inv,
     _links_clear_of,
-    _neighbour,
     _paths,
     dense_line,
     detours,
     durations_of,
-    pose_matrix,
+    move_options,
 )
 from maniskill_recon.motion.self_collision import self_collides
 from maniskill_recon.motion.surface_map import (
@@ -260,27 +259,7 @@ class CarryOracle:
         """plan_handling's candidates, least joint travel first (ties in its enumeration order:
         base, grasp face, roll, IK branch), each with the structure's cells in its base's
         canonical frame; generated lazily."""
-        after = config.apply(move)  # raises ValueError for an illegal move
-        i = config.ids.index(move.module)
-        start, dest, o_s, o_t = config.cells[i], after.cells[i], config.orientations[i], after.orientations[i]
-        grasps = [
-            g
-            for g in range(6)
-            if _neighbour(start, ROTATION_FACES[o_s][g]) not in config.cells
-            and _neighbour(dest, ROTATION_FACES[o_t][g]) not in after.cells
-        ]
-        M_s, M_t = pose_matrix(start, o_s), pose_matrix(dest, o_t)
-        occupied = set(config.cells) | set(after.cells)
-        bases = [
-            (p, f)
-            for p in range(len(config))
-            for f in range(6)
-            if p != i
-            and _neighbour(config.cells[p], ROTATION_FACES[config.orientations[p]][f]) not in occupied
-            and (base_face is None or (config.ids[p], f) == tuple(base_face))
-        ]
-        if not bases:
-            raise ValueError(f"base face {base_face} is not a free face of a module that stays put")
+        i, start, grasps, M_s, M_t, bases = move_options(config, move, base_face)
         cells = np.array(config.cells, dtype=int)
         b_cells = cells[[p for p, _ in bases]]
         b_dirs = np.array([ROTATION_FACES[config.orientations[p]][f] for p, f in bases])
@@ -288,7 +267,7 @@ class CarryOracle:
         G = len(grasps)
         frames = face_frames(
             np.repeat([start], 4 * G, axis=0),
-            np.repeat([ROTATION_FACES[o_s][g] for g in grasps], 4),
+            np.repeat([ROTATION_FACES[config.orientations[i]][g] for g in grasps], 4),
             np.tile(np.arange(4), G),
         ).reshape(G, 4, 4, 4)
         inv_b = _inverse(P_bases)[:, None, None]

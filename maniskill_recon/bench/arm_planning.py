@@ -146,12 +146,13 @@ def run_arm_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int
         per_task[suite] = rows
         table.append(summarise(suite, rows))
         print(table[-1], flush=True)
+    bundled_walks = "simulated" if args.bundled_walking == "physical" else "planned only"
     notes = (
         "arm_aware per task under the time limit; solved = an executable plan reaching the target "
         "(replayed with the arm's base tracked); impossible = the A* exhausted its move model; "
         "carries_per_lb = mean over solved tasks; executed = the plan executed in SAPIEN (carries "
-        "simulated with the dynamic payload; walks simulated for the bundled suite, planned only for "
-        "the others); unexpected_contact_steps summed over executed plans."
+        f"simulated with the dynamic payload; walks {bundled_walks} for the bundled suite, planned only "
+        "for the others); unexpected_contact_steps summed over executed plans."
     )
     write_tables(
         args.out_dir, "arm_planning", "Executable planning", provenance(argv), list(table[0]), table, notes

@@ -166,10 +166,10 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         if isinstance(self.source, ScrambleSource):
             self._scramble(ids)
         self._refresh(ids)
-        for e in ids.tolist():
-            if self.arm_aware:
+        if self.arm_aware:
+            for e in ids.tolist():
                 self._arms[e].reset(self._bank_tasks[int(self.task_index[e])])
-        self._refresh_arm(ids)
+            self._refresh_arm(ids)
 
     def _config(self, e: int) -> Configuration:
         """Env ``e``'s configuration (ids and type names of its task)."""
@@ -260,7 +260,8 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         self._mask = self.k.move_mask(self.cells, self.orient)
         self._sat = self._satisfied(slice(None))
         lb = self.n - self._sat.sum(-1)
-        self._refresh_arm(ids[lb[ids] > 0])  # finished envs are refreshed by their reset
+        if self.arm_aware:
+            self._refresh_arm(ids[lb[ids] > 0])  # finished envs are refreshed by their reset
         reward = -lb.to(torch.float32) / self.n - self.illegal_penalty * (~legal).to(torch.float32)
         terminated = lb == 0
         truncated = ~terminated & (self.steps >= self.max_steps)

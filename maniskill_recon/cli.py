@@ -147,7 +147,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     task = load_task(args.task)
     result = plan(task, args.planner, time_limit=args.time_limit, seed=args.seed)
     if result.plan is None:
-        print(f"recon: no plan found within the limits (planner {args.planner})", file=sys.stderr)
+        why = result.info.get("reason") or "no plan found within the limits"
+        print(f"recon: {why} (planner {args.planner})", file=sys.stderr)
         return EXIT_BAD_PLAN
     verdict = check_plan(task, result.plan)
     if not verdict.ok:  # never hand out an illegal plan

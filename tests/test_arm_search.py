@@ -147,3 +147,19 @@ def test_search_keys_tell_orientations_of_misplaced_modules_apart():
     s0, s1 = p.make_state(cells, (0, 0, 0)), p.make_state(cells, (0, 5, 0))
     assert s0.key == s1.key
     assert search.key(_Node(s0, 0.0, 0, None)) != search.key(_Node(s1, 0.0, 0, None))
+
+
+def test_cli_says_impossible_apart_from_time_out(monkeypatch, tmp_path, capsys):
+    import maniskill_recon.motion.feasibility as feasibility
+    from maniskill_recon.cli import main
+    from maniskill_recon.model.files import task_to_dict, write_json_atomic
+    from maniskill_recon.motion.oracle import CarryOracle
+
+    path = tmp_path / "turn2.task.json"
+    write_json_atomic(path, task_to_dict(TURN2))
+    monkeypatch.setattr(feasibility, "ORACLE", CarryOracle(detour=False))
+    assert main(["plan", str(path), "--planner", "arm_aware", "--time-limit", "60"]) == 1
+    assert "no executable plan exists (search exhausted," in capsys.readouterr().err
+    assert main(["plan", str(path), "--planner", "arm_aware", "--time-limit", "0.001"]) == 1
+    err = capsys.readouterr().err
+    assert "time limit" in err and "exhausted" not in err

@@ -166,6 +166,19 @@ def _links_clear_of(M_local: np.ndarray, q: np.ndarray, margin: float) -> bool:
     return bool((segment_box_distance(a_l, b_l, L / 2) >= margin).all())
 
 
+def contact_window(centres: np.ndarray, n_retreat: int, n_swing: int) -> np.ndarray:
+    """``(N,)`` where the carried module (centres along retreat, swing, dock samples) may touch,
+    not penetrate, its neighbours: on the lines, and on the swing within :data:`DOCK_WINDOW_M` of
+    the lines' ends (it leaves P1 and reaches P2 next to the lattice cells of the lines)."""
+    n0, n1 = n_retreat, n_retreat + n_swing
+    near_end = np.minimum(
+        np.linalg.norm(centres - centres[n0 - 1], axis=-1), np.linalg.norm(centres - centres[n1], axis=-1)
+    )
+    window = np.ones(len(centres), dtype=bool)
+    window[n0:n1] = near_end[n0:n1] < DOCK_WINDOW_M
+    return window
+
+
 def _collides(
     qs: tuple[np.ndarray, np.ndarray, np.ndarray],
     P_base: np.ndarray,
@@ -188,15 +201,7 @@ def _collides(
     if not _links_clear_of(M_local, q, COLLISION_MARGIN_M):
         return True
     W = P_base @ M_local
-    n0, n1 = len(retreat), len(retreat) + len(swing)
-    # the swing leaves P1 and reaches P2 next to the lattice cells of the lines: within
-    # DOCK_WINDOW_M of them it may touch (not penetrate), as on the lines
-    centres = W[:, :3, 3]
-    near_end = np.minimum(
-        np.linalg.norm(centres - centres[n0 - 1], axis=-1), np.linalg.norm(centres - centres[n1], axis=-1)
-    )
-    window = np.ones(len(W), dtype=bool)
-    window[n0:n1] = near_end[n0:n1] < DOCK_WINDOW_M
+    window = contact_window(W[:, :3, 3], len(retreat), len(swing))
     return not (
         _carried_clear(W[~window], obstacles, PLANNING_CLEARANCE_M)
         and _carried_clear(W[window], obstacles, -DOCK_PENETRATION_M)

@@ -37,12 +37,12 @@ from maniskill_recon.model.orientation import ROTATION_FACES
 from maniskill_recon.motion.collision import box_box_distance, box_box_gap, segment_box_distance
 from maniskill_recon.motion.handling import (
     DOCK_PENETRATION_M,
-    DOCK_WINDOW_M,
     HandlingSetup,
     L,
     _inv,
     _links_clear_of,
     _paths,
+    contact_window,
     dense_line,
     detours,
     durations_of,
@@ -166,13 +166,7 @@ def path_blocked_cells(
     if not _links_clear_of(M_local, q, COLLISION_MARGIN_M):
         return None
     W = P @ M_local
-    n0, n1 = len(retreat), len(retreat) + len(swing)
-    centres = W[:, :3, 3]
-    near_end = np.minimum(
-        np.linalg.norm(centres - centres[n0 - 1], axis=-1), np.linalg.norm(centres - centres[n1], axis=-1)
-    )
-    window = np.ones(len(W), dtype=bool)
-    window[n0:n1] = near_end[n0:n1] < DOCK_WINDOW_M
+    window = contact_window(W[:, :3, 3], len(retreat), len(swing))
     blocked = chain_blocked_cells(P, q) | box_blocked_cells(W, PLANNING_CLEARANCE_M, window)
     return frozenset(blocked)
 

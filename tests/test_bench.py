@@ -83,3 +83,16 @@ def test_arm_bench_summary_counts_solved_and_impossible():
     row = arm_summary("small", rows)
     assert row["solved_pct"] == 50.0 and row["impossible_pct"] == 50.0 and row["carries_per_lb"] == 2.0
     assert row["executed_pct"] == 100.0 and row["plan_s_median"] == 2.0
+
+
+def test_arm_bench_keeps_each_solved_task_and_plan_as_files():
+    """The per-task record holds the task and plan files that replay the result."""
+    from maniskill_recon.assets import bundled_task
+    from maniskill_recon.bench.arm_planning import run_task
+    from maniskill_recon.model.checker import check_plan
+    from maniskill_recon.model.files import plan_from_dict, task_from_dict
+
+    row = run_task(bundled_task("example-L4"), 30.0, "kinematic", execute=False)
+    task, plan = task_from_dict(row["files"]["task"]), plan_from_dict(row["files"]["plan"])
+    assert task.initial == bundled_task("example-L4").initial and len(plan.moves) == row["carries"]
+    assert check_plan(task, plan).ok

@@ -30,7 +30,8 @@ from maniskill_recon.motion import (
     quintic,
     quintic_eval,
 )
-from maniskill_recon.motion.trajectory import interpolate_pose, rot_exp, rot_log, translated
+from maniskill_recon.motion.handling import dense_line
+from maniskill_recon.motion.trajectory import HandlingPath, interpolate_pose, rot_exp, rot_log, translated
 
 L = MODULE_EDGE_M
 DEFAULT16 = Path(__file__).resolve().parents[1] / "assets" / "spacecraft" / "default16.task.json"
@@ -247,6 +248,28 @@ def test_cartesian_line_endpoints() -> None:
     for k, s in enumerate(np.linspace(0, 1, 15)):
         np.testing.assert_allclose(fk(q[k]), interpolate_pose(T0, T1, s), atol=1e-9)
     assert np.abs(np.diff(q, axis=0)).max() < 0.3  # one branch, no jumps
+
+
+def test_resampled_lines_keep_the_guide_branch_from_a_singular_start() -> None:
+    """A dock line that starts with the arm stretched (q3 = 0; default16's fifth carry): both
+    elbow branches leave the start equally near it, so nearest-the-previous-sample alone picks a
+    branch by the sample count (the positive control). Guided by a line, every resampling (the
+    dense collision-check line, the executed quintic-timed line) ends where its guide does."""
+    T2 = np.array([[-1.0, 0, 0, 2 * L], [0, -1, 0, L], [0, 0, 1, 2 * L], [0, 0, 0, 1]])
+    T3 = translated(T2, np.array([0.0, 0.0, -L]))
+    q2 = ik(T2)[0]
+    assert q2[2] == 0.0
+    coarse = {n: cartesian_line(T2, T3, n, q2) for n in (10, 11)}
+    assert abs(coarse[10][-1][2] - coarse[11][-1][2]) > 2.0  # q3 = +-1.23: the two elbows
+    for guide in coarse.values():
+        for n in (10, 11, 12, 20, 37):
+            np.testing.assert_allclose(cartesian_line(T2, T3, n, q2, guide)[-1], guide[-1], atol=1e-9)
+        np.testing.assert_allclose(dense_line(T2, T3, q2, guide=guide)[-1], guide[-1], atol=1e-9)
+        path = HandlingPath((T3, T2, T2, T3), np.stack([guide[-1], q2, q2, guide[-1]]), guide[::-1], guide)
+        traj = path.trajectory(0.05, (2.0, 1.0, 5.5))
+        np.testing.assert_allclose(traj.q[0], guide[-1], atol=1e-9)  # the retreat leaves on it
+        np.testing.assert_allclose(traj.q[-1], guide[-1], atol=1e-9)  # the dock ends on it
+        assert np.abs(np.diff(traj.q, axis=0)).max() < 0.3
 
 
 def test_cartesian_line_unreachable_raises() -> None:

@@ -14,7 +14,8 @@ tracked (every move must be executable) and then executed by
 the bundled suite unless ``--bundled-walking kinematic``, planned only elsewhere). Per suite: solved %, proven
 impossible % (the search exhausted its move model), carries / LB (mean over solved), walking
 steps (mean), plan time median / p95, executed % (of the solved) and unexpected contact steps.
-A JSON per task is kept next to the tables (``arm_planning_tasks.json``).
+A JSON per task is kept next to the tables (``arm_planning_tasks.json``), with the task and plan
+files of every solved task (``files``) for ``recon execute``.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from tqdm import tqdm
 
 from maniskill_recon.assets import bundled_task, default_task
 from maniskill_recon.bench.provenance import provenance, write_tables
-from maniskill_recon.model.files import write_json_atomic
+from maniskill_recon.model.files import plan_to_dict, task_to_dict, write_json_atomic
 from maniskill_recon.model.generators import random_task, random_types, scramble
 from maniskill_recon.model.task import Task
 from maniskill_recon.motion.feasibility import count_executable
@@ -85,6 +86,8 @@ def run_task(task: Task, time_limit: float, walking: str, execute: bool = True) 
     )
     if res.plan is None:
         return row
+    # the files `recon execute` takes, to replay or inspect this task's plan on its own
+    row["files"] = dict(task=task_to_dict(task), plan=plan_to_dict(res.plan))
     counted = count_executable(task, res.plan)
     row["replay_executable"] = counted["executable"] == len(res.plan.moves)
     if execute and res.plan.moves:
@@ -142,7 +145,9 @@ def run_arm_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int
         rows = []
         for task in tqdm(tasks, desc=suite):
             rows.append(run_task(task, args.time_limit, walking))
-            tqdm.write(json.dumps({k: v for k, v in rows[-1].items() if k != "reason"}, default=str))
+            tqdm.write(
+                json.dumps({k: v for k, v in rows[-1].items() if k not in ("reason", "files")}, default=str)
+            )
         per_task[suite] = rows
         table.append(summarise(suite, rows))
         print(table[-1], flush=True)

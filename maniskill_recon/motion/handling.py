@@ -231,15 +231,20 @@ def max_point_step(qs: np.ndarray, corners: np.ndarray = LOAD_CORNERS) -> float:
 
 
 def dense_line(
-    T0: np.ndarray, T1: np.ndarray, q0: np.ndarray, corners: np.ndarray = LOAD_CORNERS
+    T0: np.ndarray,
+    T1: np.ndarray,
+    q0: np.ndarray,
+    corners: np.ndarray = LOAD_CORNERS,
+    guide: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The Cartesian line ``T0 -> T1`` (from IK branch ``q0``), sampled until no point of the arm
-    or of the box with ``corners`` at foot_b (a load by default) moves more than
-    :data:`SWEEP_STEP_M` between two samples (:func:`max_point_step`). Raises ``ValueError``
-    where IK fails on the line."""
+    """The Cartesian line ``T0 -> T1`` (from IK branch ``q0``, on the branches of the ``guide``
+    line when given: a handling path's own coarse line, which its executed line follows too),
+    sampled until no point of the arm or of the box with ``corners`` at foot_b (a load by
+    default) moves more than :data:`SWEEP_STEP_M` between two samples (:func:`max_point_step`).
+    Raises ``ValueError`` where IK fails on the line."""
     n = 11
     while True:
-        line = cartesian_line(T0, T1, n, q0)
+        line = cartesian_line(T0, T1, n, q0, guide)
         step = max_point_step(line, corners)
         if step <= SWEEP_STEP_M or n > 2000:
             return line
@@ -379,8 +384,8 @@ def plan_handling(
             coarse, P_base, obstacles, in_foot
         ):
             return False
-        retreat = dense_line(path.poses[0], path.poses[1], path.q_key[0])
-        dock = dense_line(path.poses[2], path.poses[3], path.q_key[2])
+        retreat = dense_line(path.poses[0], path.poses[1], path.q_key[0], guide=path.retreat)
+        dock = dense_line(path.poses[2], path.poses[3], path.q_key[2], guide=path.dock)
         # The approach (the retreat line played backwards) happens with the module still in place.
         approach_hits = chain_collides(P_base, retreat, M_s[None, :3, 3]).any()
         return not approach_hits and not _collides((retreat, swing, dock), P_base, obstacles, in_foot)

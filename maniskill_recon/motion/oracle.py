@@ -202,9 +202,9 @@ class _Branch:
             approach = path.retreat
         else:
             qs = (
-                dense_line(path.poses[0], path.poses[1], path.q_key[0]),
+                dense_line(path.poses[0], path.poses[1], path.q_key[0], guide=path.retreat),
                 self.swing,
-                dense_line(path.poses[2], path.poses[3], path.q_key[2]),
+                dense_line(path.poses[2], path.poses[3], path.q_key[2], guide=path.dock),
             )
             approach = qs[0]
         # the approach (the retreat line played backwards) happens with the module in place

@@ -158,8 +158,14 @@ def _singular(T: np.ndarray) -> np.ndarray:
     return (w[:, :2] ** 2 + u**2).sum(axis=1) <= SINGULAR_TOL_M * SINGULAR_TOL_M
 
 
-def solve_poses(poses: Sequence[np.ndarray] | np.ndarray, q_ref: ArrayLike, what: str = "pose") -> np.ndarray:
-    """IK of each pose, taking the branch nearest the previous solution (``(n, 5)``).
+def solve_poses(
+    poses: Sequence[np.ndarray] | np.ndarray,
+    q_ref: ArrayLike,
+    what: str = "pose",
+    refs: np.ndarray | None = None,
+) -> np.ndarray:
+    """IK of each pose, taking the branch nearest the previous solution (``(n, 5)``), or nearest
+    ``refs[k]`` for pose ``k`` when per-pose references are given (:func:`guide_refs`).
 
     The distance is the plain (unwrapped) joint difference: every joint is limited to at most
     ``[-pi, pi]``, so a joint cannot pass through +-pi and the wrapped distance would be wrong.
@@ -172,15 +178,36 @@ def solve_poses(poses: Sequence[np.ndarray] | np.ndarray, q_ref: ArrayLike, what
     prev = np.asarray(q_ref, dtype=float).reshape(5)
     out = np.empty((len(P), 5))
     for k in range(len(P)):
-        cand = ik(P[k], q_ref=prev) if singular[k] else sols[k][valid[k]]
+        ref = prev if refs is None else refs[k]
+        cand = ik(P[k], q_ref=ref) if singular[k] else sols[k][valid[k]]
         if len(cand) == 0:
             raise ValueError(f"{what} unreachable at step {k}")
-        prev = out[k] = cand[int(np.argmin(np.linalg.norm(cand - prev, axis=1)))]
+        prev = out[k] = cand[int(np.argmin(np.linalg.norm(cand - ref, axis=1)))]
     return out
 
 
-def cartesian_line(T0: np.ndarray, T1: np.ndarray, n: int, q_ref: ArrayLike) -> np.ndarray:
-    """Joint vectors (``(n, 5)``) along the straight foot_b line from ``T0`` to ``T1`` (both included).
+def guide_refs(guide: np.ndarray, s: ArrayLike) -> np.ndarray:
+    """The joints of ``guide`` (samples of a line, uniform in its parameter on ``[0, 1]``)
+    interpolated at ``s``: per-pose IK references that keep a resampled line on the guide's
+    branches.
+
+    Nearest-to-the-previous-sample alone is not enough where a line starts at a singular posture
+    (the arm stretched, q3 = 0): there both elbow branches leave the start equally near it, and
+    which one a line takes depends on its first step, so the checked line and the executed one
+    (other sample counts, quintic timing) could fold the arm different ways.
+    """
+    g = np.asarray(guide, dtype=float)
+    x = np.clip(np.asarray(s, dtype=float), 0.0, 1.0) * (len(g) - 1)
+    k = np.minimum(x.astype(int), len(g) - 2)
+    w = (x - k)[:, None]
+    return (1.0 - w) * g[k] + w * g[k + 1]
+
+
+def cartesian_line(
+    T0: np.ndarray, T1: np.ndarray, n: int, q_ref: ArrayLike, guide: np.ndarray | None = None
+) -> np.ndarray:
+    """Joint vectors (``(n, 5)``) along the straight foot_b line from ``T0`` to ``T1`` (both included),
+    on the branches of the ``guide`` line (:func:`guide_refs`) when one is given.
 
     Raises ``ValueError("cartesian line unreachable at step k")`` when pose ``k`` has no IK solution.
     """
@@ -192,7 +219,8 @@ def cartesian_line(T0: np.ndarray, T1: np.ndarray, n: int, q_ref: ArrayLike) -> 
         poses[:, :3, 3] = (1.0 - s)[:, None] * T0[:3, 3] + s[:, None] * T1[:3, 3]
     else:
         poses = np.stack([interpolate_pose(T0, T1, x) for x in s])
-    return solve_poses(poses, q_ref, "cartesian line")
+    refs = None if guide is None else guide_refs(guide, s)
+    return solve_poses(poses, q_ref, "cartesian line", refs)
 
 
 def translated(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
@@ -225,13 +253,17 @@ class HandlingPath:
         """All joint waypoints in order: the retreat line, then the dock line (the swing joins them)."""
         return np.concatenate([self.retreat, self.dock])
 
-    def _line(self, a: int, b: int, duration: float, dt: float, q_ref: np.ndarray) -> JointTrajectory:
+    def _line(self, a: int, b: int, duration: float, dt: float, guide: np.ndarray) -> JointTrajectory:
         # Quintic time scaling s(t) of the straight line: it starts and ends at rest in Cartesian
-        # space, and IK of the poses at s(t) keeps the foot exactly on the line.
+        # space, and IK of the poses at s(t) keeps the foot exactly on the line. The branches
+        # follow ``guide`` (the path's own line), which the collision checks follow too.
         t = _sample_times(duration, dt)
         s, sd, sdd = quintic_eval(quintic(0.0, 1.0, duration), t)
         q = solve_poses(
-            [interpolate_pose(self.poses[a], self.poses[b], float(x)) for x in s], q_ref, "handling line"
+            [interpolate_pose(self.poses[a], self.poses[b], float(x)) for x in s],
+            guide[0],
+            "handling line",
+            guide_refs(guide, s),
         )
         # Chain rule through the path parameter: qd = q'(s) sd, qdd = q''(s) sd^2 + q'(s) sdd, with
         # q'(s), q''(s) by second-order finite differences; exact rest at both ends (sd = sdd = 0).
@@ -249,9 +281,9 @@ class HandlingPath:
             raise ValueError(
                 f"{len(self.vias)} vias need {len(self.vias) + 3} durations, got {len(durations)}"
             )
-        retreat = self._line(0, 1, durations[0], dt, self.q_key[0])
+        retreat = self._line(0, 1, durations[0], dt, self.retreat)
         swing = joint_trajectory(self.swing_knots, list(durations[1:-1]), dt)
-        dock = self._line(2, 3, durations[-1], dt, self.q_key[2])
+        dock = self._line(2, 3, durations[-1], dt, self.dock)
         return retreat.then(swing).then(dock)
 
 

@@ -172,7 +172,7 @@ def test_walk_refuses_a_step_whose_every_swing_touches(monkeypatch: pytest.Monke
 
     monkeypatch.setattr(walking, "plan_swing", touching)
     with pytest.raises(walking.WalkError, match=f"no collision-free step from surface node {b}"):
-        walking.walk(config, smap, [b, c], q, smap.foothold(b, 0))
+        walking.walk(config, smap, [b, c], walking.ArmState(smap.foothold(b, 0), q))
 
 
 def test_foot_b_may_not_sweep_through_the_module_it_stands_on_away_from_its_face() -> None:

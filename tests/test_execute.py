@@ -117,6 +117,51 @@ def test_role_swap_rerooting_keeps_the_arm_shape() -> None:
         np.testing.assert_allclose(foot_b @ fk(q2), root, atol=1e-6)
 
 
+def test_role_swap_carries_the_joint_rates_and_keeps_one_branch_rule() -> None:
+    """The swapped state moves as the arm does: rerooting the state a moment later equals the
+    swapped joints advanced by the swapped rates; the pitches are always the old ones reversed
+    and negated (both j1 branches fit the joint positions, so a rule must pick one)."""
+    from maniskill_recon.kinematics import fk
+    from maniskill_recon.motion import face_frame
+    from maniskill_recon.motion.walking import ArmState, reroot
+
+    root = face_frame((0, 0, 0), 4)
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        q, qd = rng.uniform(-2.0, 2.0, 5), rng.normal(0.0, 0.05, 5)
+        # any roll of the frame foot_b is on (about its normal)
+        C = np.linalg.inv(face_frame((0, 0, 0), 4)) @ face_frame((0, 0, 0), 4, int(rng.integers(4)))
+        new_root = root @ fk(q) @ C
+        swapped = ArmState(root, q, qd).swapped(new_root)
+        np.testing.assert_allclose(swapped.q[1:4], -q[3:0:-1], atol=1e-9)
+        dt = 1e-4
+        later = reroot(q + dt * qd, root, root @ fk(q + dt * qd) @ C)
+        np.testing.assert_allclose(later, swapped.q + dt * swapped.qd, atol=1e-6)
+        assert np.abs(swapped.qd).max() < 10 * np.abs(qd).max()
+        assert ArmState(root, q).swapped(new_root).qd.tolist() == [0.0] * 5
+
+
+def test_a_carry_rebased_on_a_measured_root_keeps_foot_b_on_its_world_path() -> None:
+    """A root a few micrometres and microradians off its face: the planned lattice poses are off
+    the 5-DOF arm's reachable set there (exact IK finds nothing: the positive control), the
+    rebased path reaches the nearest poses, within micrometres of the planned world path."""
+    from maniskill_recon.kinematics import fk_batch
+    from maniskill_recon.motion.trajectory import rot_exp
+
+    task = default_task()
+    setup = executable(task.initial, best_plan(task).moves[0])[2]["setup"]
+    root = setup.base_pose.copy()
+    root[:3, :3] = root[:3, :3] @ rot_exp(np.array([2e-6, -1e-6, 3e-6]))
+    root[:3, 3] += [3e-6, -2e-6, 1e-6]
+    assert len(ik(np.linalg.inv(root) @ setup.base_pose @ fk_batch(setup.path.q_key[1:2])[0])) == 0
+    moved = setup.rebased(root)
+    planned = setup.base_pose @ fk_batch(setup.joint_targets(0.05))
+    rebased = root @ fk_batch(moved.joint_targets(0.05))
+    assert planned.shape == rebased.shape
+    assert np.abs(rebased[:, :3, 3] - planned[:, :3, 3]).max() < 2e-5
+    assert np.abs(moved.joint_targets(0.05) - setup.joint_targets(0.05)).max() < 1e-3
+
+
 def test_cli_executes_a_plan_and_docks_every_module(tmp_path: Path) -> None:
     task = bundled_task("example-L4")
     task_file, plan_file, report = tmp_path / "t.json", tmp_path / "p.json", tmp_path / "r.json"
@@ -172,12 +217,20 @@ def test_physical_walking_simulates_every_swing_without_contacts() -> None:
     assert out["totals"]["contacts"]["foot_structure"]["expected_steps"] > 0
     assert out["totals"]["walking_max_foot_error_mm"] < 2.0
     assert out["totals"]["walking_time_s"] > 0.0
+    # one continuous state: each carry starts where the walk really left foot_a (measured, a hair
+    # off the face, not re-placed on it) ...
+    offsets = [m["base_offset_mm"] for m in out["moves"][1:]]
+    assert all(0.0 < d < 2.0 for d in offsets), offsets
+    # ... and every module stays where its carry docked it (no snap between episodes)
+    final = {m["id"]: m["pos_error_m"] for m in out["final"]["modules"]}
+    for m in out["moves"]:
+        assert final[m["move"]["module"]] * 1e3 == pytest.approx(m["dock_pos_error_mm"], abs=1e-3)
     with pytest.raises(ValueError, match="walking must be 'physical' or 'kinematic'"):
         execute_plan(task, p, walking="teleport")
 
 
 def test_a_missed_foothold_stops_the_walk() -> None:
-    from maniskill_recon.motion.walking import WalkError, plan_swing
+    from maniskill_recon.motion.walking import ArmState, WalkError, plan_swing
     from maniskill_recon.sim.execute import _swing_runner
     from maniskill_recon.sim.walk_env import default_step
 
@@ -188,9 +241,9 @@ def test_a_missed_foothold_stops_the_walk() -> None:
     elsewhere = foothold.copy()
     elsewhere[:3, 3] += 0.05 * foothold[:3, 0]  # the swing ends 5 cm from where the foothold is said to be
     run = _swing_runner(task, task.initial, None)
-    assert run(base, q0, swing, foothold, True)["foot_pos_error_m"] < 2e-3
+    assert run(ArmState(base, q0), swing, foothold, True)["foot_pos_error_m"] < 2e-3
     with pytest.raises(WalkError, match=r"foot_b ended 50\.\d\d mm"):
-        run(base, q0, swing, elsewhere, True)
+        run(ArmState(base, q0), swing, elsewhere, True)
 
 
 def test_a_non_executable_move_stops_and_leaves_the_structure(

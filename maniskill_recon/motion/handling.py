@@ -113,6 +113,13 @@ class HandlingSetup:
         """Episode start: foot_b retreated from the grasp face along its normal (pose P1)."""
         return self.path.q_key[1]
 
+    def rebased(self, root: np.ndarray) -> HandlingSetup:
+        """The same carry with foot_a at ``root`` (a world frame) instead of ``base_pose``: the
+        measured root of a walking arm, within millimetres of the face. foot_b's world path is
+        unchanged (its joints re-solved: :meth:`HandlingPath.rebased`); so are the durations."""
+        root = np.asarray(root, dtype=float)
+        return replace(self, base_pose=root, path=self.path.rebased(_inv(root) @ self.base_pose))
+
     def joint_targets(self, dt: float, settle_steps: int = 20, velocities: bool = False) -> np.ndarray:
         """Scripted episode, one row per control step: ``(N, 5)`` ``pd_joint_pos`` targets, or
         with ``velocities`` ``(N, 10)`` ``pd_joint_pos_vel`` targets (no damping lag).

@@ -17,10 +17,18 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from maniskill_recon.kinematics import MODULE_EDGE_M, ik, ik_batch
+from maniskill_recon.kinematics import MODULE_EDGE_M, fk_batch, ik, ik_batch
 from maniskill_recon.kinematics.closed_form import A4, SINGULAR_TOL_M
 
 _K = np.arange(6)
+
+
+#: A 5-DOF arm reaches only poses whose foot_b axis lies in its arm plane. Seen from a measured
+#: root (a few micrometres and microradians off its face in practice), a face is generally off
+#: that set by about as much: IK then takes the nearest reachable pose, within this (out of plane
+#: in metres and in the axis' component), and the simulated foot is judged against the face
+#: itself. Above the success tolerance the foot could not dock anyway.
+MEASURED_REACH_TOL_M = 2e-3
 
 
 def quintic(
@@ -163,6 +171,7 @@ def solve_poses(
     q_ref: ArrayLike,
     what: str = "pose",
     refs: np.ndarray | None = None,
+    tol: float = 1e-9,
 ) -> np.ndarray:
     """IK of each pose, taking the branch nearest the previous solution (``(n, 5)``), or nearest
     ``refs[k]`` for pose ``k`` when per-pose references are given (:func:`guide_refs`).
@@ -170,16 +179,16 @@ def solve_poses(
     The distance is the plain (unwrapped) joint difference: every joint is limited to at most
     ``[-pi, pi]``, so a joint cannot pass through +-pi and the wrapped distance would be wrong.
     All poses are solved in one batch; only singular ones (j1 free, taken from the previous
-    solution) are solved one by one.
+    solution) are solved one by one. ``tol``: the IK reachability tolerance (:func:`ik`).
     """
     P = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
-    sols, valid = ik_batch(P)
+    sols, valid = ik_batch(P, tol=tol)
     singular = _singular(P)
     prev = np.asarray(q_ref, dtype=float).reshape(5)
     out = np.empty((len(P), 5))
     for k in range(len(P)):
         ref = prev if refs is None else refs[k]
-        cand = ik(P[k], q_ref=ref) if singular[k] else sols[k][valid[k]]
+        cand = ik(P[k], q_ref=ref, tol=tol) if singular[k] else sols[k][valid[k]]
         if len(cand) == 0:
             raise ValueError(f"{what} unreachable at step {k}")
         prev = out[k] = cand[int(np.argmin(np.linalg.norm(cand - ref, axis=1)))]
@@ -243,6 +252,9 @@ class HandlingPath:
     dock: np.ndarray
     #: ``(k, 5)`` via postures of the swing ``P1 -> P2`` (none: the straight joint-space swing).
     vias: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    #: IK reachability tolerance of the poses: above the default only for a path seen from a
+    #: measured root (:meth:`rebased`).
+    reach_tol: float = 1e-9
 
     @property
     def swing_knots(self) -> np.ndarray:
@@ -252,6 +264,27 @@ class HandlingPath:
     def waypoints(self) -> np.ndarray:
         """All joint waypoints in order: the retreat line, then the dock line (the swing joins them)."""
         return np.concatenate([self.retreat, self.dock])
+
+    def rebased(self, D: np.ndarray, tol: float = MEASURED_REACH_TOL_M) -> HandlingPath:
+        """The same foot_b motion seen from a root frame moved by ``D`` (the old root frame in the
+        new one: ``D @ pose_old = pose_new``): poses mapped, every joint sample re-solved on the
+        branch of the old one (a measured root a hair off the planned face), by the nearest
+        reachable pose within ``tol``. The swing's vias stay joint postures (a root off by
+        micrometres moves them by as much)."""
+        D = np.asarray(D, dtype=float)
+
+        def resolve(qs: np.ndarray, what: str) -> np.ndarray:
+            return solve_poses(D @ fk_batch(qs), qs[0], what, refs=qs, tol=tol)
+
+        poses = tuple(D @ P for P in self.poses)
+        return HandlingPath(
+            poses,  # type: ignore[arg-type]
+            resolve(self.q_key, "rebased handling pose"),
+            resolve(self.retreat, "rebased retreat line"),
+            resolve(self.dock, "rebased dock line"),
+            self.vias,
+            tol,
+        )
 
     def _line(self, a: int, b: int, duration: float, dt: float, guide: np.ndarray) -> JointTrajectory:
         # Quintic time scaling s(t) of the straight line: it starts and ends at rest in Cartesian
@@ -264,6 +297,7 @@ class HandlingPath:
             guide[0],
             "handling line",
             guide_refs(guide, s),
+            self.reach_tol,
         )
         # Chain rule through the path parameter: qd = q'(s) sd, qdd = q''(s) sd^2 + q'(s) sdd, with
         # q'(s), q''(s) by second-order finite differences; exact rest at both ends (sd = sdd = 0).

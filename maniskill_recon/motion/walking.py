@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import networkx as nx
@@ -49,7 +49,7 @@ from maniskill_recon.motion.surface_map import (
     SurfaceMap,
     foot_b_clearance,
 )
-from maniskill_recon.motion.trajectory import _sample_times, translated
+from maniskill_recon.motion.trajectory import MEASURED_REACH_TOL_M, _sample_times, translated
 
 #: Lift heights of the free foot, tried in turn until a swing clears the structure.
 LIFTS_M = (L, 2 * L, 3 * L)
@@ -127,11 +127,51 @@ def reroot(q: np.ndarray, root: np.ndarray, new_root: np.ndarray) -> np.ndarray:
     shape.
     """
     target = _world_joints(root, q)[::-1]
-    sols = ik(_inv(new_root) @ root, q_ref=[q[-1]])
+    sols = ik(_inv(new_root) @ root, q_ref=[q[-1]], tol=REROOT_TOL_M)
     errs = [float(np.abs(_world_joints(new_root, s) - target).max()) for s in sols]
     if not errs or min(errs) > REROOT_TOL_M:
         raise WalkError(f"re-rooting failed (joint mismatch {min(errs, default=math.inf):.2e} m)")
-    return sols[int(np.argmin(errs))]
+    # Both j1 branches put the joints where they are (j1 + pi with the pitches negated): take
+    # the one whose pitches are the old ones reversed and negated (the reversed chain turns each
+    # joint the other way), the same rule at every swap, so that joint rates carry over.
+    fits = [s for s, e in zip(sols, errs, strict=True) if e <= REROOT_TOL_M]
+    return min(fits, key=lambda s: float(np.abs(s[1:4] + q[3:0:-1]).sum()))
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """Where the arm is: ``root`` the world frame of the foot that stands (foot_a), ``q`` the
+    joints, ``qd`` their velocities (rad/s). A simulated walk hands on the measured state."""
+
+    root: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    #: Whether ``root`` is measured (a hair off its face) rather than a face frame: footholds are
+    #: then reached by the nearest pose the 5-DOF arm can reach (:data:`MEASURED_REACH_TOL_M`).
+    measured: bool = False
+
+    @property
+    def reach_tol(self) -> float:
+        """The IK reachability tolerance for targets seen from this root."""
+        return MEASURED_REACH_TOL_M if self.measured else 1e-9
+
+    def swapped(self, new_root: np.ndarray) -> ArmState:
+        """The role swap: rooted at ``new_root`` (the frame foot_b stands at, any roll about its
+        normal), the same arm (:func:`reroot`) in the same relative motion: the reversed chain's
+        joint rates are the time derivative of its joints while foot_b moves with the arm."""
+        q = reroot(self.q, self.root, new_root)
+        speed = float(np.abs(self.qd).max())
+        if speed == 0.0:
+            return ArmState(new_root, q, measured=self.measured)
+        # new_root rides on foot_b: at q + t qd it is root @ fk(q + t qd) @ C
+        C = _inv(self.root @ fk(self.q)) @ new_root
+        h = 1e-6 / speed
+
+        def at(t: float) -> np.ndarray:
+            qt = self.q + t * self.qd
+            return reroot(qt, self.root, self.root @ fk(qt) @ C)
+
+        return ArmState(new_root, q, (at(h) - at(-h)) / (2 * h), self.measured)
 
 
 def lift(q: np.ndarray, height: float = L) -> np.ndarray:
@@ -324,7 +364,10 @@ def plan_swing(
     return hits, q_end, sw
 
 
-Run = Callable[[np.ndarray, np.ndarray, Swing, np.ndarray, bool], dict[str, Any]]
+#: ``run(state, swing, target, dock)``: simulate ``swing`` from ``state`` towards the world pose
+#: ``target`` (docking there, or with ``dock=False`` stopping there); the returned dict has the
+#: measured end state (``q_end``, ``qd_end``).
+Run = Callable[["ArmState", Swing, np.ndarray, bool], dict[str, Any]]
 
 
 def new_stats(nodes: list[int]) -> dict[str, Any]:
@@ -354,35 +397,41 @@ def account(
     )
     stats["collision_samples"] += int((structure < 0.0).sum())
     stats["self_collision_samples"] += int(self_collides(inner).sum())
-    if physics is not None:
-        stats["physics"].append(physics)
+    if physics is not None:  # the measurements; the end state goes on to the next episode
+        stats["physics"].append({k: v for k, v in physics.items() if k not in ("q_end", "qd_end")})
 
 
 def walk(
     config: Configuration,
     smap: SurfaceMap,
     nodes: list[int],
-    q: np.ndarray,
-    root: np.ndarray,
+    state: ArmState,
     run: Run | None = None,
-) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """Walk the footholds ``nodes`` (``nodes[0]``: the root's face), simulating each swing with
-    ``run(root, q0, swing, foothold_pose, dock)`` when given. Returns the final joint vector, the
-    final root frame (the last node's canonical face frame) and the walk statistics (``steps``,
-    ``nodes``, ``time_s``, ``joint_travel_rad``, ``collision_samples``, ``physics``: one dict per
-    simulated swing)."""
+) -> tuple[ArmState, dict[str, Any]]:
+    """Walk the footholds ``nodes`` (``nodes[0]``: the root's face) from ``state``, simulating each
+    swing with ``run`` when given. Every step is planned from the state the last one ended in:
+    planned only, the foot lands exactly and the next root is the face's canonical frame; simulated,
+    the role swap happens where foot_b really is, at the measured joints and joint rates, so the
+    errors accumulate as they would on the real arm. Returns the final state and the walk
+    statistics (``steps``, ``nodes``, ``time_s``, ``joint_travel_rad``, ``collision_samples``,
+    ``physics``: one dict per simulated swing)."""
     cubes = np.asarray(config.cells, dtype=float) * L
     path, k = list(nodes), 0
     stats = new_stats(nodes)
 
-    def step_onto(b: int) -> tuple[int, np.ndarray, Swing] | None:
+    def step_onto(b: int) -> tuple[int, np.ndarray, Swing, np.ndarray] | None:
+        """(colliding samples, landing joints, swing, the foothold's frame with its roll)."""
         ends = [
             (r, q_step)
             for r in range(4)
-            for q_step in ik(_inv(root) @ smap.foothold(b, r))
-            if not chain_collides(root, q_step, cubes)
+            for q_step in ik(_inv(state.root) @ smap.foothold(b, r), tol=state.reach_tol)
+            if not chain_collides(state.root, q_step, cubes)
         ]
-        return plan_swing(root, q, ends, cubes, land=True) if ends else None
+        if not ends:
+            return None
+        hits, q_end, sw = plan_swing(state.root, state.q, ends, cubes, land=True)
+        roll = next(r for r, q_step in ends if q_step is q_end)
+        return hits, q_end, sw, smap.foothold(b, roll)
 
     detours = 0
     while k + 1 < len(path):
@@ -406,11 +455,16 @@ def walk(
                 break
         if best is None or best[0][0] > 0:
             raise WalkError(f"no collision-free step from surface node {a}")
-        (_, q_step, sw), path = best
-        account(stats, root, cubes, sw, run(root, q, sw, root @ fk(q_step), True) if run else None)
-        new_root = smap.foothold(path[k + 1], 0)
-        q, root = reroot(q_step, root, new_root), new_root
+        (_, q_step, sw, foothold), path = best
+        physics = run(state, sw, foothold, True) if run else None
+        account(stats, state.root, cubes, sw, physics)
+        if physics is None:  # planned only: the foot is on the face, rooted at its canonical frame
+            state = ArmState(state.root, q_step).swapped(smap.foothold(path[k + 1], 0))
+        else:  # where it landed: the canonical frame moved by the measured landing error
+            landed = ArmState(state.root, physics["q_end"], physics["qd_end"], measured=True)
+            error = landed.root @ fk(landed.q) @ _inv(foothold)
+            state = landed.swapped(error @ smap.foothold(path[k + 1], 0))
         stats["steps"] += 1
         k += 1
     stats["nodes"] = path
-    return q, root, stats
+    return state, stats

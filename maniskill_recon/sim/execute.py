@@ -21,8 +21,16 @@ The carries are always simulated; the walks are simulated with the default
   that ends more than 2 mm / 0.5 deg off its foothold stops the run. Then the role swap: the next
   episode is rooted at the foot that just docked (the same URDF: walker5 is symmetric), at the joint
   vector :func:`~maniskill_recon.motion.walking.reroot` gives. A last swing brings the free foot to
-  the carry's start pose. Each episode starts from the planned joint vector; the previous episode
-  ended within the foot error the report gives (``max_foot_error_mm``) of it.
+  the carry's start pose.
+* **One continuous state.** Every episode starts from the measured end state of the one before:
+  the joints and joint rates (carried through a role swap as the same relative motion), the root
+  where the foot that stands really is (the swap happens where foot_b landed, a few micrometres
+  off the face; the next steps and the carry are planned from there, by the nearest poses the
+  5-DOF arm reaches: :meth:`~maniskill_recon.motion.handling.HandlingSetup.rebased`), and every
+  module where its carry docked it. Nothing is re-placed on its lattice pose between episodes;
+  ``base_offset_mm`` / ``base_offset_deg`` give how far each carry's root was off its face. With
+  ``walking="kinematic"`` the walks are not simulated: each carry then starts at rest at its
+  planned start, on its face (the modules still stay where they docked).
 
 The arm starts on the first move's base face at that carry's start pose. A move that the arm
 cannot do (illegal, or not executable from a walkable base) stops the run before anything moves,
@@ -55,7 +63,16 @@ from maniskill_recon.motion.collision import point_segment_distance
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M, SurfaceMap
-from maniskill_recon.motion.walking import Run, Swing, WalkError, account, new_stats, plan_swing, walk
+from maniskill_recon.motion.walking import (
+    ArmState,
+    Run,
+    Swing,
+    WalkError,
+    account,
+    new_stats,
+    plan_swing,
+    walk,
+)
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
 
 ENV_ID, WALK_ENV_ID = "SpacecraftHandling-v1", "SpacecraftWalkStep-v1"
@@ -69,8 +86,10 @@ VIDEO_EVERY = 5
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    c = (np.trace(Ra.T @ Rb) - 1.0) / 2.0
-    return math.degrees(math.acos(float(np.clip(c, -1.0, 1.0))))
+    """The rotation angle between ``Ra`` and ``Rb``: ``|Ra - Rb|_F = 2 sqrt(2) sin(angle / 2)``,
+    well conditioned at small angles (acos of the trace loses them below float precision)."""
+    d = float(np.linalg.norm(np.asarray(Ra, dtype=float) - np.asarray(Rb, dtype=float)))
+    return math.degrees(2.0 * math.asin(min(1.0, d / math.sqrt(8.0))))
 
 
 def module_under(config: Configuration, face: np.ndarray) -> str | None:
@@ -119,6 +138,7 @@ def _track(
         foot_b_path_m=foot_path,
         joint_travel_rad=float(np.abs(np.diff(targets[:steps, :5], axis=0)).sum()),
         q_end=u.agent.robot.get_qpos()[0].numpy().astype(float),
+        qd_end=u.agent.robot.get_qvel()[0].numpy().astype(float),
         info=info,
     )
 
@@ -190,8 +210,12 @@ def _carry(
     setup: HandlingSetup,
     frames: list | None,
     perturb: Perturbation = _NO_NOISE,
+    state: ArmState | None = None,
+    poses: dict[int, np.ndarray] | None = None,
 ) -> dict[str, Any]:
-    """One physical handling episode; returns its measurements and the modules' final poses."""
+    """One physical handling episode from ``state`` (default: at rest at the carry's start pose)
+    with the modules at ``poses`` (default: their lattice poses); returns its measurements and
+    the modules' final poses."""
     env = _make(
         ENV_ID,
         frames,
@@ -199,6 +223,10 @@ def _carry(
         task=Task(task.name, config, task.target),
         move=setup.move,
         base_face=setup.base,
+        base_pose=setup.base_pose,
+        init_qpos=None if state is None else state.q,
+        init_qvel=None if state is None else state.qd,
+        module_poses=poses,
     )
     try:
         u = env.unwrapped
@@ -230,12 +258,18 @@ def _carry(
 
 
 def _swing_runner(
-    task: Task, config: Configuration, frames: list | None, perturb: Perturbation = _NO_NOISE
+    task: Task,
+    config: Configuration,
+    frames: list | None,
+    perturb: Perturbation = _NO_NOISE,
+    poses: dict[int, np.ndarray] | None = None,
 ) -> Run:
-    """``walking.walk``'s ``run``: one ``SpacecraftWalkStep-v1`` episode per swing; a foot that
-    ends off its foothold (2 mm / 0.5 deg) raises :class:`WalkError`."""
+    """``walking.walk``'s ``run``: one ``SpacecraftWalkStep-v1`` episode per swing, from the given
+    state, with the modules at ``poses``; a foot that ends off its foothold (2 mm / 0.5 deg)
+    raises :class:`WalkError`."""
 
-    def run(root: np.ndarray, q0: np.ndarray, swing: Swing, target: np.ndarray, dock: bool) -> dict[str, Any]:
+    def run(state: ArmState, swing: Swing, target: np.ndarray, dock: bool) -> dict[str, Any]:
+        root, q0 = state.root, state.q
         env = _make(
             WALK_ENV_ID,
             frames,
@@ -243,8 +277,10 @@ def _swing_runner(
             task=Task(task.name, config, task.target),
             base_pose=root,
             init_qpos=q0,
+            init_qvel=state.qd,
             foothold=target,
             dock=dock,
+            module_poses=poses,
         )
         try:
             u = env.unwrapped
@@ -262,12 +298,11 @@ def _swing_runner(
                 }
                 return None, False, {"foot_a": {stand}, "foot_b": near}
 
-            # the whole swing and its settling: the next episode starts where this one planned to end
+            # the whole swing and its settling; the next episode starts from the state it ends in
             res = _track(env, swing.targets(1.0 / u.CONTROL_FREQ), frames, context, until_success=False)
         finally:
             env.close()
         info = res.pop("info")
-        res.pop("q_end")
         res.update(
             foot_pos_error_m=float(info["foot_to_target_dist"][0]),
             foot_angle_error_deg=math.degrees(float(info["foot_to_target_angle"][0])),
@@ -417,7 +452,7 @@ def _execute_plan(
     }
     frames: list[np.ndarray] | None = [] if video is not None else None
     base: int | None = None
-    q = root = None
+    state: ArmState | None = None  # the arm as the last episode left it (None: not yet placed)
     moves: list[dict[str, Any]] = []
     failed: tuple[int, str] | None = None
     wall0 = time.perf_counter()
@@ -433,18 +468,27 @@ def _execute_plan(
         setup: HandlingSetup = det["setup"]
         row.update(base=list(setup.base), grasp_face=setup.grasp_face, roll=setup.roll)
         walk_stats = new_stats(det["walk"])
-        if q is not None and smap is not None:
-            run = _swing_runner(task, config, frames, perturb) if physical else None
+        start_state = None  # kinematic walking: the carry starts at rest at its planned start
+        if state is not None and smap is not None:
+            run = _swing_runner(task, config, frames, perturb, poses) if physical else None
             try:
-                q, root, walk_stats = walk(config, smap, det["walk"], q, root, run)
-                assert np.allclose(root, setup.base_pose), "the walk must end on the carry's base frame"
+                state, walk_stats = walk(config, smap, det["walk"], state, run)
+                off = np.linalg.norm(state.root[:3, 3] - setup.base_pose[:3, 3])
+                turn = _angle_deg(state.root[:3, :3], setup.base_pose[:3, :3])
+                assert off <= POS_TOL_M + 1e-6 and turn <= ANGLE_TOL_DEG + 1e-6, "the walk ends on the base"
+                # the carry from where foot_a really stands (a hair off the face after a walk)
+                setup = setup.rebased(state.root)
+                row["base_offset_mm"], row["base_offset_deg"] = off * 1e3, turn
                 # The free foot swings from where it is to the carry's start pose P1.
                 cubes = np.asarray(config.cells, dtype=float) * L
-                hits, _, sw = plan_swing(root, q, [(0, setup.init_qpos)], cubes, land=False)
+                hits, _, sw = plan_swing(state.root, state.q, [(0, setup.init_qpos)], cubes, land=False)
                 if hits:
                     raise WalkError("no collision-free swing to the carry's start pose")
-                start = root @ fk(setup.init_qpos)
-                account(walk_stats, root, cubes, sw, run(root, q, sw, start, False) if run else None)
+                start = state.root @ fk(setup.init_qpos)
+                physics = run(state, sw, start, False) if run else None
+                account(walk_stats, state.root, cubes, sw, physics)
+                if physics is not None:
+                    start_state = ArmState(state.root, physics["q_end"], physics["qd_end"], state.measured)
             except WalkError as err:
                 failed, row["reason"] = (n, f"walking: {err}"), f"walking: {err}"
                 _summarise_walk(walk_stats)
@@ -452,8 +496,8 @@ def _execute_plan(
                 break
         _summarise_walk(walk_stats)
         row["walk"] = walk_stats
-        res = _carry(task, config, setup, frames, perturb)
-        row.update({k: v for k, v in res.items() if k not in ("poses", "q_end", "docked")})
+        res = _carry(task, config, setup, frames, perturb, start_state, poses)
+        row.update({k: v for k, v in res.items() if k not in ("poses", "q_end", "qd_end", "docked")})
         row["wall_time_s"] = time.perf_counter() - t0
         for mid, T in zip(config.ids, res["poses"], strict=True):
             poses[mid] = T
@@ -469,7 +513,9 @@ def _execute_plan(
             failed, row["reason"] = (n, reason), reason
             break
         row.update(success=True, reason="ok")
-        config, base, q, root = config.apply(move), det["base_node"], res["q_end"], setup.base_pose
+        config, base = config.apply(move), det["base_node"]
+        measured = state is not None and state.measured  # the root a walk left a hair off its face
+        state = ArmState(setup.base_pose, res["q_end"], res["qd_end"], measured)
     final = _final_errors(task, config, poses)
     walks = [m["walk"] for m in moves if "walk" in m]
     carry_time = sum(m.get("sim_time_s", 0.0) for m in moves)

@@ -104,6 +104,8 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         task: Task | str | os.PathLike[str] | None = None,
         move: Move | dict | None = None,
         base_face: tuple[int, int] | None = None,
+        base_pose: np.ndarray | None = None,
+        init_qpos: np.ndarray | None = None,
         robot_init_qpos_noise: float = 0.02,
         **kwargs: Any,
     ) -> None:
@@ -113,6 +115,9 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         elif isinstance(move, dict):
             move = Move.from_dict(move)
         self.setup = ORACLE.plan(self.task.initial, move, base_face)
+        if base_pose is not None:  # foot_a where a walk really left it, a hair off the face
+            self.setup = self.setup.rebased(base_pose)
+        self.init_qpos = self.setup.init_qpos if init_qpos is None else np.asarray(init_qpos, dtype=float)
         self.base_pose, self.carried_index = self.setup.base_pose, self.setup.module_index
         # drives cannot be created after GPU initialisation: the GPU path attaches kinematically
         self.dynamic_payload = kwargs.get("sim_backend", "physx_cpu") in ("physx_cpu", "cpu")
@@ -143,7 +148,7 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
         with torch.device(self.device):
             b = len(env_idx)
-            self._reset_structure_and_arm(b, self.setup.init_qpos)
+            self._reset_structure_and_arm(b, self.init_qpos)
             self.goal_marker.set_pose(Pose.create(self._goal.repeat(b, 1)))
             if self.dynamic_payload:
                 self._unlatch()

@@ -93,9 +93,20 @@ class SpacecraftStructureEnv(BaseEnv):
     dynamic_payload: bool = False
 
     def __init__(
-        self, *args: Any, robot_uids: str = "walker5", robot_init_qpos_noise: float = 0.02, **kwargs: Any
+        self,
+        *args: Any,
+        robot_uids: str = "walker5",
+        robot_init_qpos_noise: float = 0.02,
+        init_qvel: np.ndarray | None = None,
+        module_poses: dict[int, np.ndarray] | None = None,
+        **kwargs: Any,
     ) -> None:
+        """``init_qvel``: the arm's joint velocities at the episode start (default at rest);
+        ``module_poses``: world poses (4x4) by module id where modules do not sit at their lattice
+        pose (where an earlier episode left them): a plan executed as one continuous state."""
         self.robot_init_qpos_noise = robot_init_qpos_noise
+        self.init_qvel = None if init_qvel is None else np.asarray(init_qvel, dtype=float).reshape(5)
+        self.module_poses = {int(k): np.asarray(v, dtype=float) for k, v in (module_poses or {}).items()}
         kwargs.setdefault("sim_backend", "physx_cpu")
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
 
@@ -159,7 +170,7 @@ class SpacecraftStructureEnv(BaseEnv):
             builder.add_box_collision(half_size=[half] * 3, material=material)
             mesh = MESH_DIR / f"module_{mtype}.glb"
             builder.add_visual_from_file(str(mesh if mesh.exists() else MESH_DIR / "module_generic.glb"))
-            builder.initial_pose = sapien_pose(pose_matrix(cell, orient))
+            builder.initial_pose = sapien_pose(self._module_pose(mid, cell, orient))
             if carried:
                 # a rigid body of its type's mass, kinematic (part of the structure) until the
                 # latch to foot_b makes it dynamic; the arm then moves it through the latch
@@ -176,9 +187,13 @@ class SpacecraftStructureEnv(BaseEnv):
                 actor.set_collision_group(group, value)
             self.modules.append(actor)
         self._module_poses = [
-            self._tensor(raw_pose(pose_matrix(c, o)))
-            for c, o in zip(cfg.cells, cfg.orientations, strict=True)
+            self._tensor(raw_pose(self._module_pose(m, c, o)))
+            for m, c, o in zip(cfg.ids, cfg.cells, cfg.orientations, strict=True)
         ]
+
+    def _module_pose(self, mid: int, cell: tuple[int, int, int], orient: int) -> np.ndarray:
+        pose = self.module_poses.get(mid)
+        return pose_matrix(cell, orient) if pose is None else pose
 
     def _ghost(
         self, name: str, half_size: list[float], pose: np.ndarray, color: tuple[float, float, float, float]
@@ -196,7 +211,8 @@ class SpacecraftStructureEnv(BaseEnv):
 
     # -- episode start ------------------------------------------------------------------------
     def _reset_structure_and_arm(self, b: int, q_init: np.ndarray) -> None:
-        """Modules at their lattice poses, the arm rooted at the base at ``q_init`` (plus noise)."""
+        """Modules at their poses (lattice, or ``module_poses``), the arm rooted at the base at
+        ``q_init`` (plus noise) with ``init_qvel``."""
         for actor, raw in zip(self.modules, self._module_poses, strict=True):
             actor.set_pose(Pose.create(raw.repeat(b, 1)))
         self.agent.robot.set_pose(sapien_pose(self.base_pose))
@@ -204,3 +220,5 @@ class SpacecraftStructureEnv(BaseEnv):
         q0 = q0 + self.robot_init_qpos_noise * torch.randn((b, 5))
         lo, hi = (torch.tensor(v, dtype=torch.float32) for v in zip(*JOINT_LIMITS_RAD, strict=True))
         self.agent.reset(torch.clamp(q0, lo, hi))
+        if self.init_qvel is not None:
+            self.agent.robot.set_qvel(torch.as_tensor(self.init_qvel, dtype=torch.float32).repeat(b, 1))

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from maniskill_recon.kinematics import MODULE_EDGE_M, fk_batch, ik, ik_batch
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD, MODULE_EDGE_M, fk_batch, ik, ik_batch
 from maniskill_recon.kinematics.closed_form import A4, SINGULAR_TOL_M
 
 _K = np.arange(6)
@@ -171,7 +171,6 @@ def solve_poses(
     q_ref: ArrayLike,
     what: str = "pose",
     refs: np.ndarray | None = None,
-    tol: float = 1e-9,
 ) -> np.ndarray:
     """IK of each pose, taking the branch nearest the previous solution (``(n, 5)``), or nearest
     ``refs[k]`` for pose ``k`` when per-pose references are given (:func:`guide_refs`).
@@ -179,16 +178,16 @@ def solve_poses(
     The distance is the plain (unwrapped) joint difference: every joint is limited to at most
     ``[-pi, pi]``, so a joint cannot pass through +-pi and the wrapped distance would be wrong.
     All poses are solved in one batch; only singular ones (j1 free, taken from the previous
-    solution) are solved one by one. ``tol``: the IK reachability tolerance (:func:`ik`).
+    solution) are solved one by one.
     """
     P = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
-    sols, valid = ik_batch(P, tol=tol)
+    sols, valid = ik_batch(P)
     singular = _singular(P)
     prev = np.asarray(q_ref, dtype=float).reshape(5)
     out = np.empty((len(P), 5))
     for k in range(len(P)):
         ref = prev if refs is None else refs[k]
-        cand = ik(P[k], q_ref=ref, tol=tol) if singular[k] else sols[k][valid[k]]
+        cand = ik(P[k], q_ref=ref) if singular[k] else sols[k][valid[k]]
         if len(cand) == 0:
             raise ValueError(f"{what} unreachable at step {k}")
         prev = out[k] = cand[int(np.argmin(np.linalg.norm(cand - ref, axis=1)))]
@@ -239,6 +238,32 @@ def translated(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
     return out
 
 
+def _pose_error(T: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """``(N, 6)`` small displacement from ``T`` to ``goal`` (both ``(N, 4, 4)``): translation,
+    then the rotation vector (first order)."""
+    dR = goal[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2)
+    w = 0.5 * np.stack([dR[:, 2, 1] - dR[:, 1, 2], dR[:, 0, 2] - dR[:, 2, 0], dR[:, 1, 0] - dR[:, 0, 1]], -1)
+    return np.concatenate([goal[:, :3, 3] - T[:, :3, 3], w], -1)
+
+
+def follow_frame(qs: np.ndarray, D: np.ndarray, iterations: int = 3, damping: float = 1e-3) -> np.ndarray:
+    """Joints ``(N, 5)`` moved so that foot_b at each is where ``qs`` put it, seen from a root
+    moved by ``D`` (``fk(q') ~ D @ fk(q)``), by damped least squares (``damping``: metres of
+    pose error per radian): a 5-DOF arm reaches such a pose only to within the displacement's
+    out-of-plane part, and near a singular posture the damping keeps the step small."""
+    q = np.array(qs, dtype=float).reshape(-1, 5)
+    goal = np.asarray(D, dtype=float) @ fk_batch(q)
+    lo, hi = np.asarray(JOINT_LIMITS_RAD).T
+    h = 1e-7
+    for _ in range(iterations):
+        T = fk_batch(q)
+        e = _pose_error(T, goal)
+        J = np.stack([_pose_error(T, fk_batch(q + h * np.eye(5)[j])) / h for j in range(5)], -1)
+        JJt = J @ np.swapaxes(J, 1, 2) + damping**2 * np.eye(6)
+        q = np.clip(q + np.einsum("nji,nj->ni", J, np.linalg.solve(JJt, e[..., None])[..., 0]), lo, hi)
+    return q
+
+
 # -- Fig. 11 handling path --------------------------------------------------------------------
 @dataclass(frozen=True)
 class HandlingPath:
@@ -252,9 +277,10 @@ class HandlingPath:
     dock: np.ndarray
     #: ``(k, 5)`` via postures of the swing ``P1 -> P2`` (none: the straight joint-space swing).
     vias: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
-    #: IK reachability tolerance of the poses: above the default only for a path seen from a
-    #: measured root (:meth:`rebased`).
-    reach_tol: float = 1e-9
+    #: For a path seen from a measured root (:meth:`rebased`): the path as planned and the
+    #: transform ``D`` from the planned root frame to the measured one.
+    planned: HandlingPath | None = None
+    correction: np.ndarray | None = None
 
     @property
     def swing_knots(self) -> np.ndarray:
@@ -265,25 +291,23 @@ class HandlingPath:
         """All joint waypoints in order: the retreat line, then the dock line (the swing joins them)."""
         return np.concatenate([self.retreat, self.dock])
 
-    def rebased(self, D: np.ndarray, tol: float = MEASURED_REACH_TOL_M) -> HandlingPath:
+    def rebased(self, D: np.ndarray) -> HandlingPath:
         """The same foot_b motion seen from a root frame moved by ``D`` (the old root frame in the
-        new one: ``D @ pose_old = pose_new``): poses mapped, every joint sample re-solved on the
-        branch of the old one (a measured root a hair off the planned face), by the nearest
-        reachable pose within ``tol``. The swing's vias stay joint postures (a root off by
-        micrometres moves them by as much)."""
-        D = np.asarray(D, dtype=float)
-
-        def resolve(qs: np.ndarray, what: str) -> np.ndarray:
-            return solve_poses(D @ fk_batch(qs), qs[0], what, refs=qs, tol=tol)
-
-        poses = tuple(D @ P for P in self.poses)
+        new one: ``D @ pose_old = pose_new``; a measured root a hair off the planned face): every
+        joint sample moved by :func:`follow_frame`, which keeps each posture on its branch and
+        near singular postures moves the joints a little rather than jump (exact IK of a
+        5-DOF arm there turns j1 and j5 by tenths of a radian for a micrometre). The swing's vias
+        stay joint postures (a root off by micrometres moves them by as much)."""
+        planned = self.planned or self
+        D = np.asarray(D, dtype=float) @ (np.eye(4) if self.correction is None else self.correction)
         return HandlingPath(
-            poses,  # type: ignore[arg-type]
-            resolve(self.q_key, "rebased handling pose"),
-            resolve(self.retreat, "rebased retreat line"),
-            resolve(self.dock, "rebased dock line"),
-            self.vias,
-            tol,
+            tuple(D @ P for P in planned.poses),  # type: ignore[arg-type]
+            follow_frame(planned.q_key, D),
+            follow_frame(planned.retreat, D),
+            follow_frame(planned.dock, D),
+            planned.vias,
+            planned,
+            D,
         )
 
     def _line(self, a: int, b: int, duration: float, dt: float, guide: np.ndarray) -> JointTrajectory:
@@ -297,7 +321,6 @@ class HandlingPath:
             guide[0],
             "handling line",
             guide_refs(guide, s),
-            self.reach_tol,
         )
         # Chain rule through the path parameter: qd = q'(s) sd, qdd = q''(s) sd^2 + q'(s) sdd, with
         # q'(s), q''(s) by second-order finite differences; exact rest at both ends (sd = sdd = 0).
@@ -315,6 +338,11 @@ class HandlingPath:
             raise ValueError(
                 f"{len(self.vias)} vias need {len(self.vias) + 3} durations, got {len(durations)}"
             )
+        if self.planned is not None and self.correction is not None:
+            # the planned trajectory, each posture moved onto the measured root's frame (the
+            # rates are the planned ones: the correction is micro-radians and smooth)
+            full = self.planned.trajectory(dt, durations)
+            return JointTrajectory(full.t, follow_frame(full.q, self.correction), full.qd, full.qdd)
         retreat = self._line(0, 1, durations[0], dt, self.retreat)
         swing = joint_trajectory(self.swing_knots, list(durations[1:-1]), dt)
         dock = self._line(2, 3, durations[-1], dt, self.dock)

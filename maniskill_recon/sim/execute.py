@@ -55,7 +55,8 @@ import numpy as np
 
 import maniskill_recon.sim  # noqa: F401  (registers walker5 and the two task envs)
 from maniskill_recon import contacts
-from maniskill_recon.kinematics import fk, fk_batch
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch
+from maniskill_recon.kinematics.constants import JOINT_VELOCITY_RAD_S
 from maniskill_recon.model import Configuration, Plan, Task
 from maniskill_recon.model.files import write_json_atomic
 from maniskill_recon.model.orientation import ROTATION_MATRICES
@@ -63,6 +64,7 @@ from maniskill_recon.motion.collision import point_segment_distance
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M, SurfaceMap
+from maniskill_recon.motion.trajectory import _sample_times, quintic, quintic_eval
 from maniskill_recon.motion.walking import (
     ArmState,
     Run,
@@ -177,7 +179,7 @@ def _motion_error(res: dict[str, Any]) -> str | None:
 
 class Perturbation:
     """Gaussian joint noise (std ``init_noise`` rad) on the start of every episode, each episode
-    reset with its own seed drawn from ``seed``: the robustness runs (``--seed``, ``--init-noise``)."""
+    with its own seed drawn from ``seed``: the robustness runs (``--seed``, ``--init-noise``)."""
 
     def __init__(self, seed: int = 0, init_noise: float = 0.0) -> None:
         if init_noise < 0.0:
@@ -188,14 +190,37 @@ class Perturbation:
         self.episodes += 1
         return self.seed * 100_000 + self.episodes
 
+    def start(self, q: np.ndarray) -> tuple[np.ndarray, int]:
+        """The next episode's start joints (``q`` plus the noise, within the limits) and seed."""
+        seed = self.next_seed()
+        if self.init_noise == 0.0:
+            return np.asarray(q, dtype=float), seed
+        lo, hi = np.asarray(JOINT_LIMITS_RAD).T
+        noise = np.random.default_rng(seed).normal(0.0, self.init_noise, 5)
+        return np.clip(np.asarray(q, dtype=float) + noise, lo, hi), seed
+
 
 _NO_NOISE = Perturbation()
+#: Shortest move from an episode's start state onto its planned trajectory (:func:`_connected`).
+CONNECT_MIN_S = 0.25
 
 
-def _make(env_id: str, frames: list | None, noise: float = 0.0, **kwargs: Any) -> gym.Env:
+def _connected(q0: np.ndarray, targets: np.ndarray, dt: float) -> np.ndarray:
+    """``targets`` (``pd_joint_pos_vel`` rows) preceded by a quintic from ``q0``, where the episode
+    starts (the measured, perhaps perturbed, state), to their first posture: the arm follows a
+    trajectory planned from where it is, so a start off the plan is no deviation from the path."""
+    first = targets[0, :5].astype(float)
+    if np.abs(q0 - first).max() <= 1e-9:
+        return targets
+    T = max(CONNECT_MIN_S, 1.2 * 1.875 * float(np.max(np.abs(first - q0) / np.asarray(JOINT_VELOCITY_RAD_S))))
+    q, qd, _ = quintic_eval(quintic(q0, first, T), _sample_times(T, dt)[1:])
+    return np.vstack([np.hstack([q, qd]), targets])
+
+
+def _make(env_id: str, frames: list | None, **kwargs: Any) -> gym.Env:
     return gym.make(
         env_id,
-        robot_init_qpos_noise=noise,
+        robot_init_qpos_noise=0.0,  # the perturbation is applied (and planned from) here
         control_mode="pd_joint_pos_vel",
         obs_mode="none",
         render_mode="rgb_array" if frames is not None else None,
@@ -216,21 +241,21 @@ def _carry(
     """One physical handling episode from ``state`` (default: at rest at the carry's start pose)
     with the modules at ``poses`` (default: their lattice poses); returns its measurements and
     the modules' final poses."""
+    q0, seed = perturb.start(setup.init_qpos if state is None else state.q)
     env = _make(
         ENV_ID,
         frames,
-        perturb.init_noise,
         task=Task(task.name, config, task.target),
         move=setup.move,
         base_face=setup.base,
         base_pose=setup.base_pose,
-        init_qpos=None if state is None else state.q,
+        init_qpos=q0,
         init_qvel=None if state is None else state.qd,
         module_poses=poses,
     )
     try:
         u = env.unwrapped
-        env.reset(seed=perturb.next_seed())
+        env.reset(seed=seed)
         assert (u.setup.base, u.setup.grasp_face, u.setup.roll) == (setup.base, setup.grasp_face, setup.roll)
         carried = f"module_{setup.move.module}"
         ends = (u.carried.pose.p[0].numpy().astype(float), setup.goal_pose[:3, 3])
@@ -241,7 +266,8 @@ def _carry(
             # on the retreat or dock line (a slide along the neighbours' faces), with the window
             return carried, min(float(np.linalg.norm(p - e)) for e in ends) <= L + DOCK_WINDOW_M, feet
 
-        res = _track(env, setup.joint_targets(1.0 / u.CONTROL_FREQ, velocities=True), frames, context)
+        dt = 1.0 / u.CONTROL_FREQ
+        res = _track(env, _connected(q0, setup.joint_targets(dt, velocities=True), dt), frames, context)
         info = res.pop("info")
         res.pop("steps")
         return dict(
@@ -269,11 +295,11 @@ def _swing_runner(
     raises :class:`WalkError`."""
 
     def run(state: ArmState, swing: Swing, target: np.ndarray, dock: bool) -> dict[str, Any]:
-        root, q0 = state.root, state.q
+        root = state.root
+        q0, seed = perturb.start(state.q)
         env = _make(
             WALK_ENV_ID,
             frames,
-            perturb.init_noise,
             task=Task(task.name, config, task.target),
             base_pose=root,
             init_qpos=q0,
@@ -284,8 +310,8 @@ def _swing_runner(
         )
         try:
             u = env.unwrapped
-            env.reset(seed=perturb.next_seed())
-            start = root @ fk(q0)
+            env.reset(seed=seed)
+            start = root @ fk(state.q)
             stand, lift_from = module_under(config, root), module_under(config, start)
             land_on = module_under(config, target) if dock else None
 
@@ -299,7 +325,8 @@ def _swing_runner(
                 return None, False, {"foot_a": {stand}, "foot_b": near}
 
             # the whole swing and its settling; the next episode starts from the state it ends in
-            res = _track(env, swing.targets(1.0 / u.CONTROL_FREQ), frames, context, until_success=False)
+            dt = 1.0 / u.CONTROL_FREQ
+            res = _track(env, _connected(q0, swing.targets(dt), dt), frames, context, until_success=False)
         finally:
             env.close()
         info = res.pop("info")

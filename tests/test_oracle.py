@@ -134,3 +134,19 @@ def test_via_posture_detour_when_every_straight_swing_collides():
         assert np.abs(traj.q - via).max(axis=1).min() < 1e-6  # at rest on each via
     with pytest.raises(ValueError, match="durations"):
         setup.path.trajectory(0.05, (1.0, 1.0, 1.0))
+
+
+def test_setups_list_the_alternative_carries_in_the_planners_order():
+    """The first of ``setups`` is ``plan``'s answer; the others are different carries from the
+    same base (what execution falls back on when no swing reaches the first one's start)."""
+    from itertools import islice
+
+    config = bundled_task("default16").initial
+    oracle = CarryOracle()
+    move = next(m for m in config.legal_moves() if not isinstance(_answer(oracle.plan, config, m), str))
+    best = oracle.plan(config, move)
+    options = list(islice(oracle.setups(config, move, best.base), 4))
+    assert same_answer(options[0], best)
+    assert len(options) > 1 and all(o.base == best.base for o in options)
+    keys = {(o.grasp_face, o.roll, tuple(np.round(o.path.q_key[0], 6))) for o in options}
+    assert len(keys) == len(options)  # each a different grasp, roll or IK branch

@@ -332,17 +332,27 @@ class CarryOracle:
     ) -> HandlingSetup:
         """:func:`~maniskill_recon.motion.handling.plan_handling`'s answer: the same candidate
         (least joint travel of those whose path is free), or the same ``ValueError``."""
-        self.checks += 1
-        free, i, M_s, M_t = self._candidates(config, move, base_face)
-        chosen = next(free, None)
+        chosen = next(self.setups(config, move, base_face), None)
         if chosen is None:
             raise ValueError(f"no base face from which walker5 can carry out {move} without collisions")
-        br = chosen.branch
-        in_foot = np.stack([_inv(F) @ M_s for F in chosen.frames])
-        return HandlingSetup(
-            move, i, chosen.base, chosen.grasp, chosen.roll, chosen.P_base, M_t, chosen.frames, in_foot,
-            br.path, durations_of(br.path),
-        )  # fmt: skip
+        return chosen
+
+    def setups(
+        self, config: Configuration, move: Move, base_face: tuple[int, int] | None = None
+    ) -> Iterator[HandlingSetup]:
+        """Every collision-free carry of ``move`` (from ``base_face`` only, when given), in
+        :meth:`plan`'s order of preference (the first is its answer), computed as they are asked
+        for: the alternatives when the first cannot be used (e.g. no free swing reaches its start).
+        Raises ``ValueError`` for an illegal move or a base face that is not free."""
+        self.checks += 1
+        free, i, M_s, M_t = self._candidates(config, move, base_face)
+        for chosen in free:
+            in_foot = np.stack([_inv(F) @ M_s for F in chosen.frames])
+            path = chosen.branch.path
+            yield HandlingSetup(
+                move, i, chosen.base, chosen.grasp, chosen.roll, chosen.P_base, M_t, chosen.frames,
+                in_foot, path, durations_of(path),
+            )  # fmt: skip
 
     def bases(self, config: Configuration, move: Move) -> dict[tuple[int, int], float]:
         """Every base face ``(module id, face)`` from which ``move`` is executable, with its least

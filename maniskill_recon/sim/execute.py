@@ -63,6 +63,7 @@ from maniskill_recon.model.orientation import ROTATION_MATRICES
 from maniskill_recon.motion.collision import point_segment_distance
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L, pose_matrix
+from maniskill_recon.motion.oracle import ORACLE
 from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M, SurfaceMap
 from maniskill_recon.motion.trajectory import _sample_times, quintic, quintic_eval
 from maniskill_recon.motion.walking import (
@@ -201,6 +202,8 @@ class Perturbation:
 
 
 _NO_NOISE = Perturbation()
+#: Carries from the walk's base tried (in the planner's order) for a free swing to their start.
+MAX_CARRY_OPTIONS = 8
 #: Shortest move from an episode's start state onto its planned trajectory (:func:`_connected`).
 CONNECT_MIN_S = 0.25
 
@@ -246,8 +249,7 @@ def _carry(
         ENV_ID,
         frames,
         task=Task(task.name, config, task.target),
-        move=setup.move,
-        base_face=setup.base,
+        setup=setup,
         base_pose=setup.base_pose,
         init_qpos=q0,
         init_qvel=None if state is None else state.qd,
@@ -503,14 +505,23 @@ def _execute_plan(
                 off = np.linalg.norm(state.root[:3, 3] - setup.base_pose[:3, 3])
                 turn = _angle_deg(state.root[:3, :3], setup.base_pose[:3, :3])
                 assert off <= POS_TOL_M + 1e-6 and turn <= ANGLE_TOL_DEG + 1e-6, "the walk ends on the base"
-                # the carry from where foot_a really stands (a hair off the face after a walk)
-                setup = setup.rebased(state.root)
                 row["base_offset_mm"], row["base_offset_deg"] = off * 1e3, turn
-                # The free foot swings from where it is to the carry's start pose P1.
+                # The free foot swings from where it is to the carry's start pose P1 (seen from
+                # where foot_a really stands, a hair off the face); when no swing reaches it
+                # free, the next carries from the same base in the planner's order are tried.
                 cubes = np.asarray(config.cells, dtype=float) * L
-                hits, _, sw = plan_swing(state.root, state.q, [(0, setup.init_qpos)], cubes, land=False)
+                tried = 0
+                for option in ORACLE.setups(config, move, setup.base):
+                    tried += 1
+                    moved = option.rebased(state.root)
+                    hits, _, sw = plan_swing(state.root, state.q, [(0, moved.init_qpos)], cubes, land=False)
+                    if hits == 0 or tried >= MAX_CARRY_OPTIONS:
+                        break
                 if hits:
-                    raise WalkError("no collision-free swing to the carry's start pose")
+                    raise WalkError(f"no collision-free swing to the start pose of {tried} carries")
+                setup = moved
+                row.update(base=list(setup.base), grasp_face=setup.grasp_face, roll=setup.roll)
+                row["carry_option"] = tried - 1
                 start = state.root @ fk(setup.init_qpos)
                 physics = run(state, sw, start, False) if run else None
                 account(walk_stats, state.root, cubes, sw, physics)

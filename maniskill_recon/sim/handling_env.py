@@ -22,7 +22,7 @@ from mani_skill.utils.structs import Pose
 
 from maniskill_recon.model import Move, Task
 from maniskill_recon.motion import joint_positions
-from maniskill_recon.motion.handling import L
+from maniskill_recon.motion.handling import HandlingSetup, L
 from maniskill_recon.motion.oracle import ORACLE
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv, quat_angle, raw_pose
 from maniskill_recon.sim.task_setup import best_first_move, resolve_task
@@ -106,15 +106,18 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         base_face: tuple[int, int] | None = None,
         base_pose: np.ndarray | None = None,
         init_qpos: np.ndarray | None = None,
+        setup: HandlingSetup | None = None,
         robot_init_qpos_noise: float = 0.02,
         **kwargs: Any,
     ) -> None:
         self.task = resolve_task(task)
-        if move is None:
+        if setup is not None:  # a carry chosen by the caller (one of ORACLE.setups)
+            move = setup.move
+        elif move is None:
             move = best_first_move(self.task)
         elif isinstance(move, dict):
             move = Move.from_dict(move)
-        self.setup = ORACLE.plan(self.task.initial, move, base_face)
+        self.setup = ORACLE.plan(self.task.initial, move, base_face) if setup is None else setup
         if base_pose is not None:  # foot_a where a walk really left it, a hair off the face
             self.setup = self.setup.rebased(base_pose)
         self.init_qpos = self.setup.init_qpos if init_qpos is None else np.asarray(init_qpos, dtype=float)

@@ -133,6 +133,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="physical",
         help="simulate the walks too (default) or only plan them; the carries are always simulated",
     )
+    se.add_argument(
+        "--time-limit",
+        type=_non_negative,
+        default=None,
+        help="wall seconds after which no further move is started (the report is written up to there)",
+    )
     return p
 
 
@@ -267,7 +273,14 @@ def _cmd_execute(args: argparse.Namespace) -> int:
         walking=args.walking,
         seed=args.seed,
         init_noise=args.init_noise,
+        time_limit=args.time_limit,
+        progress=True,
     )
+    if result["interrupted"]:
+        print(
+            f"interrupted: {result['moves_done']} moves executed, report and video written", file=sys.stderr
+        )
+        return 130
     if result["failed_move"] is not None:
         print(f"move {result['failed_move']}: {result['reason']}", file=sys.stderr)
         return EXIT_BAD_PLAN

@@ -231,7 +231,7 @@ def test_physical_walking_simulates_every_swing_without_contacts() -> None:
 
 def test_a_missed_foothold_stops_the_walk() -> None:
     from maniskill_recon.motion.walking import ArmState, WalkError, plan_swing
-    from maniskill_recon.sim.execute import _swing_runner
+    from maniskill_recon.sim.episodes import swing_runner
     from maniskill_recon.sim.walk_env import default_step
 
     task = default_task()
@@ -240,7 +240,7 @@ def test_a_missed_foothold_stops_the_walk() -> None:
     _, _, swing = plan_swing(base, q0, [(0, q) for q in ik(np.linalg.inv(base) @ foothold)], cubes, land=True)
     elsewhere = foothold.copy()
     elsewhere[:3, 3] += 0.05 * foothold[:3, 0]  # the swing ends 5 cm from where the foothold is said to be
-    run = _swing_runner(task, task.initial, None)
+    run = swing_runner(task, task.initial, None)
     assert run(ArmState(base, q0), swing, foothold, True)["foot_pos_error_m"] < 2e-3
     with pytest.raises(WalkError, match=r"foot_b ended 50\.\d\d mm"):
         run(ArmState(base, q0), swing, elsewhere, True)
@@ -283,3 +283,30 @@ def test_cli_exit_codes_for_a_failing_move_and_bad_input(
     assert main(["execute", str(task_file), str(other)]) == 2
     assert main(["execute", str(tmp_path / "missing.json"), str(plan_file)]) == 2
     assert not np.any([p.name.endswith(".tmp") for p in tmp_path.iterdir()])
+
+
+def test_a_time_limit_or_ctrl_c_stops_the_run_and_writes_the_report(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from maniskill_recon.sim import execute
+
+    task = bundled_task("example-L4")
+    p = best_plan(task)
+    report = tmp_path / "r.json"
+    out = execute.execute_plan(task, p, report=report, walking="kinematic", time_limit=0.0)
+    assert out["moves_done"] == 0 and out["reason"] == "time limit: 0 s reached before move 0"
+    assert json.loads(report.read_text())["reason"] == out["reason"] and not out["interrupted"]
+
+    real, calls = execute.run_carry, []
+
+    def interrupted_second_carry(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(execute, "run_carry", interrupted_second_carry)
+    out = execute.execute_plan(task, p, report=report, walking="kinematic")
+    saved = json.loads(report.read_text())
+    assert out["interrupted"] and saved["interrupted"] and saved["moves_done"] == 1
+    assert saved["reason"] == "interrupted during move 1" and saved["moves"][0]["success"]

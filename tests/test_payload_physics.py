@@ -22,9 +22,9 @@ L = MODULE_EDGE_M
 
 @pytest.fixture()
 def env():
-    from maniskill_recon.sim.execute import _make
+    from maniskill_recon.sim.episodes import make_env
 
-    e = _make("SpacecraftHandling-v1", None)
+    e = make_env("SpacecraftHandling-v1", None)
     e.reset(seed=0)
     yield e
     e.close()
@@ -82,7 +82,7 @@ def test_a_carry_driven_into_a_neighbour_registers_carried_structure_contacts(en
     """Positive control: right after the grasp the base roll joint turns the whole arm by
     +-0.08 rad, sweeping the module sideways into its flush neighbours: carried_structure
     contacts with impulse, and the move fails on tracking."""
-    from maniskill_recon.sim.execute import _motion_error, _track
+    from maniskill_recon.sim.episodes import motion_error, track
 
     u = env.unwrapped
     _grasp(env)
@@ -91,20 +91,20 @@ def test_a_carry_driven_into_a_neighbour_registers_carried_structure_contacts(en
     turn = np.array([0.08, 0.0, 0.0, 0.0, 0.0])
     line = np.concatenate([np.linspace(q, q + turn, 30), np.linspace(q + turn, q - turn, 60)])
     targets = np.hstack([line, np.zeros_like(line)])
-    res = _track(env, targets, None, lambda _: (f"module_{cfg.ids[i]}", False, {}), until_success=False)
+    res = track(env, targets, None, lambda _: (f"module_{cfg.ids[i]}", False, {}), until_success=False)
     hit = res["contacts"]["carried_structure"]
     assert hit["steps"] > 0 and hit["max_impulse"] > 0.0
     assert res["unexpected_contact_steps"] >= hit["steps"]
-    why = _motion_error(res)
+    why = motion_error(res)
     assert why is not None and why.startswith("unexpected contact: contacts.carried_structure in")
 
 
 def test_links_driven_into_the_structure_register_link_or_foot_contacts() -> None:
     """Positive control for the arm's own classes: foot_b sent into a structure module."""
-    from maniskill_recon.sim.execute import _make, _track
+    from maniskill_recon.sim.episodes import make_env, track
 
     task = default_task()
-    e = _make("SpacecraftWalkStep-v1", None, task=task)
+    e = make_env("SpacecraftWalkStep-v1", None, task=task)
     try:
         e.reset(seed=0)
         u = e.unwrapped
@@ -123,7 +123,7 @@ def test_links_driven_into_the_structure_register_link_or_foot_contacts() -> Non
         assert goal is not None
         line = np.linspace(q0, goal, 120)
         targets = np.hstack([line, np.zeros_like(line)])
-        res = _track(e, targets, None, lambda _: (None, False, {}), until_success=False)
+        res = track(e, targets, None, lambda _: (None, False, {}), until_success=False)
         arm = res["contacts"]["link_structure"]["steps"] + res["contacts"]["foot_structure"]["steps"]
         assert arm > 0 and res["unexpected_contact_steps"] > 0
     finally:
@@ -134,9 +134,9 @@ def test_a_tracking_violation_stops_the_run_and_keeps_its_report(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from maniskill_recon.planners import plan
-    from maniskill_recon.sim import execute
+    from maniskill_recon.sim import episodes, execute
 
-    monkeypatch.setattr(execute, "PATH_TOL_MM", 0.1)  # tighter than any real PD loop tracks
+    monkeypatch.setattr(episodes, "PATH_TOL_MM", 0.1)  # tighter than any real PD loop tracks
     task = bundled_task("example-L4")
     p = plan(task, "best").plan
     report = tmp_path / "r.json"

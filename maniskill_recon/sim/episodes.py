@@ -1,0 +1,288 @@
+"""One simulated episode of a plan's execution: a carry or a walking swing, tracked and measured.
+
+:func:`run_carry` plays one ``SpacecraftHandling-v1`` episode, :func:`swing_runner` gives
+:func:`~maniskill_recon.motion.walking.walk` its ``run`` (one ``SpacecraftWalkStep-v1`` episode
+per swing). Both start from a given :class:`~maniskill_recon.motion.walking.ArmState` (perturbed
+by a :class:`Perturbation`), connect it to the planned trajectory (:func:`connected`) and
+:func:`track` it: joint tracking, foot_b's deviation from its planned path, every contact by class.
+:func:`motion_error` says why a tracked motion fails its move.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import maniskill_recon.sim  # noqa: F401  (registers walker5 and the two task envs)
+from maniskill_recon import contacts
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch
+from maniskill_recon.kinematics.constants import JOINT_VELOCITY_RAD_S
+from maniskill_recon.model import Configuration, Task
+from maniskill_recon.motion.collision import point_segment_distance
+from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L
+from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M
+from maniskill_recon.motion.trajectory import _sample_times, quintic, quintic_eval
+from maniskill_recon.motion.walking import ArmState, Run, Swing, WalkError
+
+ENV_ID, WALK_ENV_ID = "SpacecraftHandling-v1", "SpacecraftWalkStep-v1"
+#: A tracked motion fails its move when foot_b leaves its planned path by more than the planner's
+#: clearance (the margin every planned path keeps from the structure).
+PATH_TOL_MM = PLANNING_CLEARANCE_M * 1e3
+#: Render every this many control steps (20 Hz -> 4 video frames per simulated second).
+VIDEO_EVERY = 5
+
+
+def module_under(config: Configuration, face: np.ndarray) -> str | None:
+    """Name of the module whose face the foot frame ``face`` (4x4, world) sits on, if any."""
+    cell = tuple(int(v) for v in np.round((face[:3, 3] - face[:3, 2] * (L / 2)) / L))
+    n = config.occupant().get(cell)
+    return None if n is None else f"module_{config.ids[n]}"
+
+
+#: ``context(env) -> (carried name, carried window, feet_on)`` for :func:`step_contacts`.
+Context = Callable[[Any], tuple[str | None, bool, dict[str, set[str]]]]
+
+
+def track(
+    env: gym.Env, targets: np.ndarray, frames: list | None, context: Context, until_success: bool = True
+) -> dict[str, Any]:
+    """Send ``targets`` (``pd_joint_pos_vel`` rows) until they end (or, ``until_success``, the
+    episode terminates); measure joint tracking, foot_b's deviation from its planned path (the
+    forward kinematics of the targets), every contact by class and foot_b's path length."""
+    u = env.unwrapped
+    track = deviation = foot_path = 0.0
+    tally = contacts.new_tally()
+    steps = 0
+    root = u.agent.foot_a.pose.to_transformation_matrix()[0].numpy().astype(float)
+    planned = root @ fk_batch(targets[:, :5].astype(float))
+    foot = u.agent.foot_b.pose.p[0].numpy().astype(float)
+    info: dict = {}
+    for steps, a in enumerate(targets.astype(np.float32), start=1):
+        _, _, terminated, _, info = env.step(a)
+        track = max(track, float(np.abs(u.agent.robot.get_qpos()[0].numpy() - a[:5]).max()))
+        contacts.add(tally, contacts.step_contacts(u.scene, *context(u)))
+        p = u.agent.foot_b.pose.p[0].numpy().astype(float)
+        deviation = max(deviation, _path_distance(p, planned[:, :3, 3], steps - 1))
+        foot_path, foot = foot_path + float(np.linalg.norm(p - foot)), p
+        if frames is not None and steps % VIDEO_EVERY == 1:
+            frames.append(np.asarray(env.render()[0].cpu().numpy(), dtype=np.uint8))
+        if until_success and bool(terminated[0]):
+            break
+    return dict(
+        steps=steps,
+        sim_time_s=steps / u.CONTROL_FREQ,
+        max_tracking_error_rad=track,
+        max_path_deviation_mm=deviation * 1e3,
+        contacts=tally,
+        unexpected_contact_steps=contacts.unexpected_steps(tally),
+        foot_b_path_m=foot_path,
+        joint_travel_rad=float(np.abs(np.diff(targets[:steps, :5], axis=0)).sum()),
+        q_end=u.agent.robot.get_qpos()[0].numpy().astype(float),
+        qd_end=u.agent.robot.get_qvel()[0].numpy().astype(float),
+        info=info,
+    )
+
+
+#: Planned samples either side of the current one searched for the nearest point of the path.
+PATH_WINDOW = 40
+
+
+def _path_distance(p: np.ndarray, path: np.ndarray, k: int) -> float:
+    """Distance from ``p`` to the planned polyline ``path`` (``(N, 3)``) near sample ``k``: how far
+    the foot is off its path (a lag along the path is no deviation from it)."""
+    lo, hi = max(0, k - PATH_WINDOW), min(len(path), k + PATH_WINDOW + 1)
+    a, b = path[lo : hi - 1], path[lo + 1 : hi]
+    if len(a) == 0:
+        return float(np.linalg.norm(p - path[k]))
+    moving = np.linalg.norm(b - a, axis=1) > 1e-12
+    d = [np.linalg.norm(path[lo:hi] - p, axis=1).min()]
+    if moving.any():
+        d.append(point_segment_distance(p, a[moving], b[moving]).min())
+    return float(min(d))
+
+
+def motion_error(res: dict[str, Any]) -> str | None:
+    """Why a tracked motion fails its move: an unexpected contact, or foot_b farther from its
+    planned path than the planner's clearance."""
+    if res["unexpected_contact_steps"] > 0:
+        hit = {c: int(t["steps"]) for c, t in res["contacts"].items() if t["steps"]}
+        return "unexpected contact: " + ", ".join(f"contacts.{c} in {n} steps" for c, n in hit.items())
+    if res["max_path_deviation_mm"] > PATH_TOL_MM:
+        return (
+            f"tracking: foot_b left its planned path by {res['max_path_deviation_mm']:.1f} mm "
+            f"(the planner's clearance is {PATH_TOL_MM:.0f} mm)"
+        )
+    return None
+
+
+class Perturbation:
+    """Gaussian joint noise (std ``init_noise`` rad) on the start of every episode, each episode
+    with its own seed drawn from ``seed``: the robustness runs (``--seed``, ``--init-noise``)."""
+
+    def __init__(self, seed: int = 0, init_noise: float = 0.0) -> None:
+        if init_noise < 0.0:
+            raise ValueError(f"init_noise must be >= 0, got {init_noise}")
+        self.seed, self.init_noise, self.episodes = seed, init_noise, 0
+
+    def next_seed(self) -> int:
+        self.episodes += 1
+        return self.seed * 100_000 + self.episodes
+
+    def start(self, q: np.ndarray) -> tuple[np.ndarray, int]:
+        """The next episode's start joints (``q`` plus the noise, within the limits) and seed."""
+        seed = self.next_seed()
+        if self.init_noise == 0.0:
+            return np.asarray(q, dtype=float), seed
+        lo, hi = np.asarray(JOINT_LIMITS_RAD).T
+        noise = np.random.default_rng(seed).normal(0.0, self.init_noise, 5)
+        return np.clip(np.asarray(q, dtype=float) + noise, lo, hi), seed
+
+
+_NO_NOISE = Perturbation()
+#: Shortest move from an episode's start state onto its planned trajectory (:func:`connected`).
+CONNECT_MIN_S = 0.25
+
+
+def connected(q0: np.ndarray, targets: np.ndarray, dt: float) -> np.ndarray:
+    """``targets`` (``pd_joint_pos_vel`` rows) preceded by a quintic from ``q0``, where the episode
+    starts (the measured, perhaps perturbed, state), to their first posture: the arm follows a
+    trajectory planned from where it is, so a start off the plan is no deviation from the path."""
+    first = targets[0, :5].astype(float)
+    if np.abs(q0 - first).max() <= 1e-9:
+        return targets
+    T = max(CONNECT_MIN_S, 1.2 * 1.875 * float(np.max(np.abs(first - q0) / np.asarray(JOINT_VELOCITY_RAD_S))))
+    q, qd, _ = quintic_eval(quintic(q0, first, T), _sample_times(T, dt)[1:])
+    return np.vstack([np.hstack([q, qd]), targets])
+
+
+def make_env(env_id: str, frames: list | None, **kwargs: Any) -> gym.Env:
+    return gym.make(
+        env_id,
+        robot_init_qpos_noise=0.0,  # the perturbation is applied (and planned from) here
+        control_mode="pd_joint_pos_vel",
+        obs_mode="none",
+        render_mode="rgb_array" if frames is not None else None,
+        render_backend="cpu",
+        **kwargs,
+    )
+
+
+def run_carry(
+    task: Task,
+    config: Configuration,
+    setup: HandlingSetup,
+    frames: list | None,
+    perturb: Perturbation = _NO_NOISE,
+    state: ArmState | None = None,
+    poses: dict[int, np.ndarray] | None = None,
+) -> dict[str, Any]:
+    """One physical handling episode from ``state`` (default: at rest at the carry's start pose)
+    with the modules at ``poses`` (default: their lattice poses); returns its measurements and
+    the modules' final poses."""
+    q0, seed = perturb.start(setup.init_qpos if state is None else state.q)
+    env = make_env(
+        ENV_ID,
+        frames,
+        task=Task(task.name, config, task.target),
+        setup=setup,
+        base_pose=setup.base_pose,
+        init_qpos=q0,
+        init_qvel=None if state is None else state.qd,
+        module_poses=poses,
+    )
+    try:
+        u = env.unwrapped
+        env.reset(seed=seed)
+        assert (u.setup.base, u.setup.grasp_face, u.setup.roll) == (setup.base, setup.grasp_face, setup.roll)
+        carried = f"module_{setup.move.module}"
+        ends = (u.carried.pose.p[0].numpy().astype(float), setup.goal_pose[:3, 3])
+        feet = {"foot_a": {module_under(config, setup.base_pose)}}
+
+        def context(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
+            p = env_u.carried.pose.p[0].numpy()
+            # on the retreat or dock line (a slide along the neighbours' faces), with the window
+            return carried, min(float(np.linalg.norm(p - e)) for e in ends) <= L + DOCK_WINDOW_M, feet
+
+        dt = 1.0 / u.CONTROL_FREQ
+        res = track(env, connected(q0, setup.joint_targets(dt, velocities=True), dt), frames, context)
+        info = res.pop("info")
+        res.pop("steps")
+        return dict(
+            res,
+            docked=bool(info["is_docked"][0]) and bool(info["success"][0]),
+            dock_pos_error_mm=float(info["dock_pos_error"][0]) * 1e3,
+            dock_angle_error_deg=math.degrees(float(info["dock_angle_error"][0])),
+            module_pos_error_m=float(info["module_to_goal_dist"][0]),
+            module_angle_error_deg=math.degrees(float(info["module_to_goal_angle"][0])),
+            poses=[a.pose.to_transformation_matrix()[0].numpy().astype(float) for a in u.modules],
+        )
+    finally:
+        env.close()
+
+
+def swing_runner(
+    task: Task,
+    config: Configuration,
+    frames: list | None,
+    perturb: Perturbation = _NO_NOISE,
+    poses: dict[int, np.ndarray] | None = None,
+) -> Run:
+    """``walking.walk``'s ``run``: one ``SpacecraftWalkStep-v1`` episode per swing, from the given
+    state, with the modules at ``poses``; a foot that ends off its foothold (2 mm / 0.5 deg)
+    raises :class:`WalkError`."""
+
+    def run(state: ArmState, swing: Swing, target: np.ndarray, dock: bool) -> dict[str, Any]:
+        root = state.root
+        q0, seed = perturb.start(state.q)
+        env = make_env(
+            WALK_ENV_ID,
+            frames,
+            task=Task(task.name, config, task.target),
+            base_pose=root,
+            init_qpos=q0,
+            init_qvel=state.qd,
+            foothold=target,
+            dock=dock,
+            module_poses=poses,
+        )
+        try:
+            u = env.unwrapped
+            env.reset(seed=seed)
+            start = root @ fk(state.q)
+            stand, lift_from = module_under(config, root), module_under(config, start)
+            land_on = module_under(config, target) if dock else None
+
+            def context(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
+                p = env_u.agent.foot_b.pose.p[0].numpy()
+                near = {
+                    m
+                    for m, T in ((lift_from, start), (land_on, target))
+                    if m is not None and float(np.linalg.norm(p - T[:3, 3])) <= DOCK_WINDOW_M
+                }
+                return None, False, {"foot_a": {stand}, "foot_b": near}
+
+            # the whole swing and its settling; the next episode starts from the state it ends in
+            dt = 1.0 / u.CONTROL_FREQ
+            res = track(env, connected(q0, swing.targets(dt), dt), frames, context, until_success=False)
+        finally:
+            env.close()
+        info = res.pop("info")
+        res.update(
+            foot_pos_error_m=float(info["foot_to_target_dist"][0]),
+            foot_angle_error_deg=math.degrees(float(info["foot_to_target_angle"][0])),
+        )
+        why = motion_error(res)
+        if why is not None:
+            raise WalkError(why)
+        if not bool(info["success"][0]):
+            raise WalkError(
+                f"foot_b ended {res['foot_pos_error_m'] * 1e3:.2f} mm, "
+                f"{res['foot_angle_error_deg']:.2f} deg off its {'foothold' if dock else 'carry start'}"
+            )
+        return res
+
+    return run

@@ -294,3 +294,43 @@ def test_handling_path() -> None:
     assert np.abs(np.diff(traj.q, axis=0)).max() < 0.2  # continuous across the three segments
     np.testing.assert_allclose(traj.qd[[0, -1]], 0.0, atol=1e-12)  # starts and ends at rest
     np.testing.assert_allclose(traj.qdd[[0, -1]], 0.0, atol=1e-12)
+
+
+def test_joint_inertia_of_a_load_on_the_straight_arm() -> None:
+    """Arm straight up (q = 0), a module held 0.25 m beyond foot_b: on j1's and j5's axes, so
+    there only its own inertia counts; about the pitch axes, its distance from each joint."""
+    from maniskill_recon.kinematics.constants import LINK_LENGTHS_M
+    from maniskill_recon.motion.timing import LINK_MASSES_KG, joint_inertia
+
+    a1, a2, a3, a4 = LINK_LENGTHS_M
+    in_foot = np.eye(4)
+    in_foot[2, 3] = -L / 2  # the module's centre half an edge beyond the plate (foot_b's -z)
+    mass, own = 90.0, 90.0 * L**2 / 6
+    bare = joint_inertia(np.zeros((1, 5)))[0]
+    loaded = joint_inertia(np.zeros((1, 5)), (in_foot, mass, own))[0]
+    np.testing.assert_allclose(loaded[[0, 4]] - bare[[0, 4]], own, rtol=1e-9)
+    top = a1 + a2 + a3 + a4 + L / 2
+    for j, height in zip((1, 2, 3), (a1, a1 + a2, a1 + a2 + a3), strict=True):
+        assert loaded[j] - bare[j] == pytest.approx(mass * (top - height) ** 2 + own, rel=1e-9)
+    # foot_b's own point mass about j4 (the last pitch joint), one link length a4 away
+    assert bare[3] == pytest.approx(LINK_MASSES_KG[2] * (a4 / 2) ** 2 + LINK_MASSES_KG[3] * a4**2, rel=1e-9)
+
+
+def test_carries_of_heavier_modules_take_longer() -> None:
+    """Without a load only the speed limits time a carry; a load adds the effort bound, which
+    grows with its mass (the 16 mm tracking failure of a 90 kg module at speed-bound timing)."""
+    from maniskill_recon.motion.timing import durations_of, segment_time, velocity_time
+
+    base = face_frame((0, 0, 0), 4)
+    T_pick = relative(base, face_frame((2, 0, 0), 4))
+    T_place = relative(base, face_frame((0, 2, 0), 4))
+    path = handling_path(T_pick, T_place, d=L)
+    in_foot = np.eye(4)
+    in_foot[2, 3] = -L / 2
+    free = durations_of(path)
+    assert free[0] == velocity_time(path.retreat) and free[-1] == velocity_time(path.dock)
+    light = durations_of(path, (in_foot, 20.0, 20.0 * L**2 / 6))
+    heavy = durations_of(path, (in_foot, 120.0, 120.0 * L**2 / 6))
+    assert all(f <= a <= b for f, a, b in zip(free, light, heavy, strict=True))
+    assert heavy[1] > light[1] >= free[1]  # the swing: the effort bound decides the heavy one
+    assert segment_time(path.retreat) == free[0]

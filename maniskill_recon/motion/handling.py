@@ -17,8 +17,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from maniskill_recon.assets import module_mass
 from maniskill_recon.kinematics import LINK_LENGTHS_M, MODULE_EDGE_M, fk_batch, ik
-from maniskill_recon.kinematics.constants import FOOT_PLATE_SIZE_M, JOINT_VELOCITY_RAD_S, LINK_RADIUS_M
+from maniskill_recon.kinematics.constants import FOOT_PLATE_SIZE_M, LINK_RADIUS_M
 from maniskill_recon.model import Configuration, Move
 from maniskill_recon.model.orientation import DIRECTION_TUPLES, ROTATION_FACES, ROTATION_MATRICES
 from maniskill_recon.motion.collision import (
@@ -36,6 +37,7 @@ from maniskill_recon.motion.surface_map import (
     face_frame,
     joint_positions,
 )
+from maniskill_recon.motion.timing import durations_of
 from maniskill_recon.motion.trajectory import HandlingPath, cartesian_line, handling_path, translated
 
 L = MODULE_EDGE_M
@@ -133,12 +135,6 @@ class HandlingSetup:
         q = np.concatenate([full.q[:n][::-1], hold + full.q[0], full.q, settle + full.q[-1]])
         qd = np.concatenate([-full.qd[:n][::-1], hold, full.qd, settle])
         return np.hstack([q, qd]) if velocities else q
-
-
-def _duration(q: np.ndarray) -> float:
-    """Quintic segment time keeping the peak joint speed (15/8 of the mean) under the limit."""
-    travel = np.maximum(np.abs(q[-1] - q[0]), np.abs(np.diff(q, axis=0)).sum(axis=0))
-    return max(1.0, 1.2 * 1.875 * float(np.max(travel / np.asarray(JOINT_VELOCITY_RAD_S))))
 
 
 def _carried_clear(M: np.ndarray, obstacles: np.ndarray, clearance: float) -> bool:
@@ -313,13 +309,6 @@ def detours(path: HandlingPath) -> list[tuple[float, HandlingPath, np.ndarray]]:
     return [(_travel(p, sw), p, sw) for p in out for sw in [swing_samples(p)]]
 
 
-def durations_of(path: HandlingPath) -> tuple[float, ...]:
-    """Segment times: retreat, each swing segment, dock (:func:`_duration` each)."""
-    knots = path.swing_knots
-    swings = [_duration(np.stack([a, b])) for a, b in zip(knots[:-1], knots[1:], strict=True)]
-    return (_duration(path.retreat), *swings, _duration(path.dock))
-
-
 def move_options(
     config: Configuration, move: Move, base_face: tuple[int, int] | None = None
 ) -> tuple[int, tuple[int, int, int], list[int], np.ndarray, np.ndarray, list[tuple[int, int]]]:
@@ -410,4 +399,5 @@ def plan_handling(
         raise ValueError(f"no base face from which walker5 can carry out {move} without collisions")
     _, _, path, swing, (base, P_base, g, frames, r) = chosen
     in_foot = np.stack([_inv(F) @ M_s for F in frames])
-    return HandlingSetup(move, i, base, g, r, P_base, M_t, frames, in_foot, path, durations_of(path))
+    load = (in_foot[r], *module_mass(config.types[i]))
+    return HandlingSetup(move, i, base, g, r, P_base, M_t, frames, in_foot, path, durations_of(path, load))

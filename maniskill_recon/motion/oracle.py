@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from maniskill_recon.assets import module_mass
 from maniskill_recon.kinematics import fk_batch
 from maniskill_recon.kinematics.constants import ARM_LENGTH_M
 from maniskill_recon.model import Configuration, Move
@@ -45,7 +46,6 @@ from maniskill_recon.motion.handling import (
     contact_window,
     dense_line,
     detours,
-    durations_of,
     move_options,
 )
 from maniskill_recon.motion.self_collision import self_collides
@@ -58,6 +58,7 @@ from maniskill_recon.motion.surface_map import (
     face_frame,
     face_frames,
 )
+from maniskill_recon.motion.timing import durations_of
 from maniskill_recon.motion.trajectory import HandlingPath
 
 #: The canonical base: foot_a on the +z face of cell (0, 0, 0), roll 0.
@@ -349,9 +350,10 @@ class CarryOracle:
         for chosen in free:
             in_foot = np.stack([_inv(F) @ M_s for F in chosen.frames])
             path = chosen.branch.path
+            load = (in_foot[chosen.roll], *module_mass(config.types[i]))
             yield HandlingSetup(
                 move, i, chosen.base, chosen.grasp, chosen.roll, chosen.P_base, M_t, chosen.frames,
-                in_foot, path, durations_of(path),
+                in_foot, path, durations_of(path, load),
             )  # fmt: skip
 
     def bases(self, config: Configuration, move: Move) -> dict[tuple[int, int], float]:

@@ -37,7 +37,6 @@ from maniskill_recon.motion.handling import (
     PLATE_CORNERS,
     SWEEP_STEP_M,
     L,
-    _duration,
     _inv,
     dense_line,
 )
@@ -49,6 +48,7 @@ from maniskill_recon.motion.surface_map import (
     SurfaceMap,
     foot_b_clearance,
 )
+from maniskill_recon.motion.timing import velocity_time
 from maniskill_recon.motion.trajectory import MEASURED_REACH_TOL_M, _sample_times, translated
 
 #: Lift heights of the free foot, tried in turn until a swing clears the structure.
@@ -210,17 +210,17 @@ def make_swing(
     up = lift(q0, up_h)
     down = lift(q1, down_h)[::-1] if land else q1[None]
     knots = [up[-1], *vias, down[0]]
-    parts: list[tuple[str, Any, float]] = [("line", up, _duration(up) if len(up) > 1 else 0.0)]
+    parts: list[tuple[str, Any, float]] = [("line", up, velocity_time(up) if len(up) > 1 else 0.0)]
     samples = [up]
     for a, b in zip(knots[:-1], knots[1:], strict=True):
-        T = _duration(np.stack([a, b]))
+        T = velocity_time(np.stack([a, b]))
         parts.append(("quintic", (a, b), T))
         # a quintic at rest at both ends moves each joint monotonically at up to 15/8 of its mean
         # speed: sampled at the straight line's count times 15/8, no point moves more than a
         # sweep step between two samples
         n = math.ceil(1.875 * (len(swept_samples(a, b, ARM_REACH_M, SWEEP_STEP_M)) - 1)) + 1
         samples.append(quintic_eval(quintic(a, b, T), np.linspace(0.0, T, max(n, math.ceil(T * 20) + 1)))[0])
-    parts.append(("line", down, _duration(down) if len(down) > 1 else 0.0))
+    parts.append(("line", down, velocity_time(down) if len(down) > 1 else 0.0))
     samples.append(down)
     return Swing(tuple(parts), np.concatenate(samples), sum(T for _, _, T in parts))
 

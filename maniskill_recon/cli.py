@@ -92,6 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="recon bench arm: simulate the walks of the bundled suite's plans too (default) or not",
     )
     sx.add_argument(
+        "--exec-time-limit",
+        type=_positive,
+        default=600.0,
+        help="recon bench arm: wall seconds for executing one plan (the run stops there; default 600)",
+    )
+    sx.add_argument(
         "--init-noise",
         type=_non_negative,
         default=0.01,

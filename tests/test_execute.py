@@ -296,6 +296,9 @@ def test_a_time_limit_or_ctrl_c_stops_the_run_and_writes_the_report(
     out = execute.execute_plan(task, p, report=report, walking="kinematic", time_limit=0.0)
     assert out["moves_done"] == 0 and out["reason"] == "time limit: 0 s reached before move 0"
     assert json.loads(report.read_text())["reason"] == out["reason"] and not out["interrupted"]
+    # a limit inside a move stops that move (a carry takes seconds of wall time)
+    out = execute.execute_plan(task, p, walking="kinematic", time_limit=0.2)
+    assert out["moves_done"] == 0 and out["reason"] == "time limit: 0.2 s reached during move 0"
 
     real, calls = execute.run_carry, []
 

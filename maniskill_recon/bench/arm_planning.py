@@ -68,8 +68,11 @@ def suite_tasks(suite: str, count: int, seed: int, bundled: Sequence[str]) -> li
     raise ValueError(f"unknown suite {suite!r} (known: {', '.join(SUITES)})")
 
 
-def run_task(task: Task, time_limit: float, walking: str, execute: bool = True) -> dict[str, Any]:
-    """Plan one task with ``arm_aware``, replay it with base tracking, execute it."""
+def run_task(
+    task: Task, time_limit: float, walking: str, execute: bool = True, exec_time_limit: float | None = None
+) -> dict[str, Any]:
+    """Plan one task with ``arm_aware``, replay it with base tracking, execute it (stopped after
+    ``exec_time_limit`` wall seconds)."""
     res = plan(task, "arm_aware", time_limit=time_limit)
     row: dict[str, Any] = dict(
         task=task.name,
@@ -93,7 +96,7 @@ def run_task(task: Task, time_limit: float, walking: str, execute: bool = True) 
     if execute and res.plan.moves:
         from maniskill_recon.sim.execute import execute_plan  # SAPIEN only when executing
 
-        rep = execute_plan(task, res.plan, walking=walking)
+        rep = execute_plan(task, res.plan, walking=walking, time_limit=exec_time_limit)
         row.update(
             executed=bool(rep["success"]),
             moves_done=rep["moves_done"],
@@ -144,7 +147,7 @@ def run_arm_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int
         walking = args.bundled_walking if suite == "bundled" else "kinematic"
         rows = []
         for task in tqdm(tasks, desc=suite):
-            rows.append(run_task(task, args.time_limit, walking))
+            rows.append(run_task(task, args.time_limit, walking, exec_time_limit=args.exec_time_limit))
             tqdm.write(
                 json.dumps({k: v for k, v in rows[-1].items() if k not in ("reason", "files")}, default=str)
             )
@@ -157,7 +160,8 @@ def run_arm_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int
         "(replayed with the arm's base tracked); impossible = the A* exhausted its move model; "
         "carries_per_lb = mean over solved tasks; executed = the plan executed in SAPIEN (carries "
         f"simulated with the dynamic payload; walks {bundled_walks} for the bundled suite, planned only "
-        "for the others); unexpected_contact_steps summed over executed plans."
+        "for the others; each execution stopped after "
+        f"{args.exec_time_limit:g} s of wall time); unexpected_contact_steps summed over executed plans."
     )
     write_tables(
         args.out_dir, "arm_planning", "Executable planning", provenance(argv), list(table[0]), table, notes

@@ -44,7 +44,9 @@ from __future__ import annotations
 import gc
 import math
 import os
+import signal
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -91,6 +93,14 @@ def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     well conditioned at small angles (acos of the trace loses them below float precision)."""
     d = float(np.linalg.norm(np.asarray(Ra, dtype=float) - np.asarray(Rb, dtype=float)))
     return math.degrees(2.0 * math.asin(min(1.0, d / math.sqrt(8.0))))
+
+
+class _TimeLimit(Exception):
+    """Raised by the alarm of ``execute_plan(time_limit=...)`` inside a move."""
+
+
+def _raise_time_limit(signum: int, frame: Any) -> None:
+    raise _TimeLimit
 
 
 def _to_carry_start(
@@ -236,9 +246,9 @@ def execute_plan(
     ``walking="physical"`` (the default) simulates every swing; ``"kinematic"`` plans the walks but
     does not simulate them (the carries always are). The report says which.
 
-    ``time_limit`` (wall seconds): no move is started after it (the run stops with that reason);
-    Ctrl-C stops the run too: either way the report and the video are written up to there
-    (``report["interrupted"]`` for Ctrl-C). ``progress``: a progress bar over the moves.
+    ``time_limit`` (wall seconds): the run stops there, in a move or before one, with that
+    reason; Ctrl-C stops the run too: either way the report and the video are written up to
+    there (``report["interrupted"]`` for Ctrl-C). ``progress``: a progress bar over the moves.
     """
     if walking not in ("physical", "kinematic"):
         raise ValueError(f"walking must be 'physical' or 'kinematic', not {walking!r}")
@@ -283,6 +293,14 @@ def _execute_plan(
     failed: tuple[int, str] | None = None
     wall0 = time.perf_counter()
     bar = tqdm(total=len(plan.moves), desc=f"execute {task.name}", unit="move", disable=not progress)
+    # the limit also stops a move in progress (a walk whose planning takes minutes), from the main
+    # thread only (where signals are delivered)
+    alarm = (
+        time_limit is not None and time_limit > 0 and threading.current_thread() is threading.main_thread()
+    )
+    if alarm:
+        previous = signal.signal(signal.SIGALRM, _raise_time_limit)
+        signal.setitimer(signal.ITIMER_REAL, float(time_limit))
     try:
         for n, move in enumerate(plan.moves):
             t0 = time.perf_counter()
@@ -339,8 +357,16 @@ def _execute_plan(
         failed = (max(n, 0), f"interrupted during move {n}")
         if moves:
             moves[-1]["reason"] = failed[1]
+    except _TimeLimit:
+        n = len(moves) - 1
+        failed = (max(n, 0), f"time limit: {time_limit:g} s reached during move {n}")
+        if moves:
+            moves[-1]["reason"] = failed[1]
     finally:
         bar.close()
+        if alarm:
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.signal(signal.SIGALRM, previous)
     final = _final_errors(task, config, poses)
     walks = [m["walk"] for m in moves if "walk" in m]
     carry_time = sum(m.get("sim_time_s", 0.0) for m in moves)

@@ -313,3 +313,25 @@ def test_a_time_limit_or_ctrl_c_stops_the_run_and_writes_the_report(
     saved = json.loads(report.read_text())
     assert out["interrupted"] and saved["interrupted"] and saved["moves_done"] == 1
     assert saved["reason"] == "interrupted during move 1" and saved["moves"][0]["success"]
+
+
+def test_an_episode_is_connected_from_where_the_arm_is() -> None:
+    """A start off the plan (a perturbed or measured state) gets a quintic onto the planned first
+    posture: it starts at the start, at rest, and ends on the plan; a start on the plan adds nothing."""
+    from maniskill_recon.sim.episodes import CONNECT_MIN_S, Perturbation, connected
+
+    plan = np.hstack(
+        [np.linspace([0.1, 0.2, 0.3, 0.4, 0.5], [0.5, 0.4, 0.3, 0.2, 0.1], 20), np.zeros((20, 5))]
+    )
+    assert connected(plan[0, :5], plan, 0.05) is plan
+    q0, _ = Perturbation(seed=3, init_noise=0.01).start(plan[0, :5])
+    assert 0.0 < np.abs(q0 - plan[0, :5]).max() < 0.05  # the noise is real and small
+    out = connected(q0, plan, 0.05)
+    head = out[: len(out) - len(plan)]
+    assert len(head) >= round(CONNECT_MIN_S / 0.05)
+    np.testing.assert_array_equal(out[len(head) :], plan)
+    np.testing.assert_allclose(head[-1, :5], plan[0, :5], atol=1e-12)
+    assert np.abs(head[0, :5] - q0).max() < np.abs(q0 - plan[0, :5]).max() / 10  # it leaves from q0
+    assert np.abs(head[-1, 5:]).max() < 1e-9  # and arrives at rest
+    again, _ = Perturbation(seed=3, init_noise=0.01).start(plan[0, :5])
+    np.testing.assert_array_equal(again, q0)  # deterministic per seed

@@ -23,14 +23,6 @@ from maniskill_recon.kinematics.closed_form import A4, SINGULAR_TOL_M
 _K = np.arange(6)
 
 
-#: A 5-DOF arm reaches only poses whose foot_b axis lies in its arm plane. Seen from a measured
-#: root (a few micrometres and microradians off its face in practice), a face is generally off
-#: that set by about as much: IK then takes the nearest reachable pose, within this (out of plane
-#: in metres and in the axis' component), and the simulated foot is judged against the face
-#: itself. Above the success tolerance the foot could not dock anyway.
-MEASURED_REACH_TOL_M = 2e-3
-
-
 def quintic(
     q0: ArrayLike,
     q1: ArrayLike,
@@ -296,8 +288,9 @@ class HandlingPath:
         new one: ``D @ pose_old = pose_new``; a measured root a hair off the planned face): every
         joint sample moved by :func:`follow_frame`, which keeps each posture on its branch and
         near singular postures moves the joints a little rather than jump (exact IK of a
-        5-DOF arm there turns j1 and j5 by tenths of a radian for a micrometre). The swing's vias
-        stay joint postures (a root off by micrometres moves them by as much)."""
+        5-DOF arm there turns j1 and j5 by tenths of a radian for a micrometre). ``vias`` keep
+        their planned values; :meth:`trajectory` corrects every executed sample, the swing's
+        included."""
         planned = self.planned or self
         D = np.asarray(D, dtype=float) @ (np.eye(4) if self.correction is None else self.correction)
         return HandlingPath(

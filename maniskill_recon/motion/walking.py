@@ -49,10 +49,16 @@ from maniskill_recon.motion.surface_map import (
     foot_b_clearance,
 )
 from maniskill_recon.motion.timing import velocity_time
-from maniskill_recon.motion.trajectory import MEASURED_REACH_TOL_M, _sample_times, translated
+from maniskill_recon.motion.trajectory import _sample_times, translated
 
 #: Lift heights of the free foot, tried in turn until a swing clears the structure.
 LIFTS_M = (L, 2 * L, 3 * L)
+#: A 5-DOF arm reaches only poses whose foot_b axis lies in its arm plane. Seen from a measured
+#: root (a few micrometres and microradians off its face in practice), a face is generally off
+#: that set by about as much: IK then takes the nearest reachable pose, within this (out of plane
+#: in metres and in the axis' component), and the simulated foot is judged against the face
+#: itself. Above the success tolerance the foot could not dock anyway.
+MEASURED_REACH_TOL_M = 2e-3
 #: Joint-position match required by the role swap (the reversed chain must be the same arm).
 REROOT_TOL_M = 1e-6
 #: Clearance preferred beyond the collision model's margins (the PD loop lags ~2 cm at the tip):

@@ -98,6 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="recon bench arm: wall seconds for executing one plan (the run stops there; default 600)",
     )
     sx.add_argument(
+        "--buses",
+        default="fixed,free",
+        help="recon bench execution: structures to execute on, world-fixed and/or free-floating "
+        "(the free one with simulated walks only)",
+    )
+    sx.add_argument(
         "--init-noise",
         type=_non_negative,
         default=0.01,
@@ -144,6 +150,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_non_negative,
         default=None,
         help="wall seconds after which no further move is started (the report is written up to there)",
+    )
+    se.add_argument(
+        "--bus",
+        choices=["fixed", "free"],
+        default="fixed",
+        help="the structure world-fixed (default) or one free-floating rigid body that the arm's "
+        "motion pushes and turns (needs --walking physical)",
     )
     return p
 
@@ -281,6 +294,7 @@ def _cmd_execute(args: argparse.Namespace) -> int:
         init_noise=args.init_noise,
         time_limit=args.time_limit,
         progress=True,
+        bus=args.bus,
     )
     if result["interrupted"]:
         print(
@@ -295,6 +309,11 @@ def _cmd_execute(args: argparse.Namespace) -> int:
         f"{result['moves_done']} moves executed, walking {result['walking']} "
         f"({result['totals']['walking_steps']} steps); max module error "
         f"{final['max_pos_error_m'] * 1e3:.3f} mm, {final['max_angle_error_deg']:.3f} deg"
+        + (
+            f"; bus drift {result['bus']['drift_mm']:.1f} mm, {result['bus']['rotation_deg']:.2f} deg"
+            if result["bus"]["mode"] == "free"
+            else ""
+        )
     )
     return EXIT_OK if result["success"] else EXIT_BAD_PLAN
 

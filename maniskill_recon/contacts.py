@@ -14,13 +14,14 @@ Classes (the names the execution report uses under ``contacts.``):
 docking onto (the caller names those modules per foot), and the carried module sliding along its
 neighbours while it is on the retreat or dock line (``carried_window``: the caller says when).
 Everything else is unexpected; a step counts when any contact point of the class carries a
-non-zero impulse.
+non-zero impulse. On a free-floating structure every module is part of one body (:data:`BUS`);
+its contacts are named by the module the contact point lies on.
 """
 
 from __future__ import annotations
 
 import re
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from typing import Any
 
 import numpy as np
@@ -53,16 +54,22 @@ def classify(a: str, b: str, carried: str | None) -> str:
     return "link_link"
 
 
+#: The body name of a free-floating structure (one rigid body of all its modules).
+BUS = "bus"
+
+
 def step_contacts(
     scene: Any,
     carried: str | None = None,
     carried_window: bool = False,
     feet_on: Mapping[str, Collection[str]] | None = None,
+    module_at: Callable[[np.ndarray], str] | None = None,
 ) -> dict[str, tuple[float, float]]:
     """``{class: (largest expected impulse, largest unexpected impulse)}`` of this step's contacts
     in ``scene`` (a ManiSkill scene). ``carried``: the carried module's name; ``carried_window``:
     whether its contacts with the structure are expected now; ``feet_on``: per foot, the modules
-    it may touch now (the face it stands on or docks onto)."""
+    it may touch now (the face it stands on or docks onto); ``module_at``: for a free-floating
+    structure (a body named :data:`BUS`), the module a contact point (world) lies on."""
     feet_on = feet_on or {}
     out = {c: (0.0, 0.0) for c in CLASSES}
     for contact in scene.px.get_contacts():
@@ -70,6 +77,11 @@ def step_contacts(
         if impulse <= 0.0:
             continue
         a, b = (body_name(body.entity.name) for body in contact.bodies)
+        if BUS in (a, b):
+            if module_at is None:
+                raise ValueError("a contact with the free bus needs module_at to name its module")
+            hit = module_at(np.asarray(contact.points[0].position, dtype=float))
+            a, b = (hit if a == BUS else a), (hit if b == BUS else b)
         cls = classify(a, b, carried)
         if cls == "carried_structure":
             expected = carried_window

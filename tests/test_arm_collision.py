@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from maniskill_recon.kinematics import JOINT_LIMITS_RAD, MODULE_EDGE_M, fk_batch, ik
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD, MODULE_EDGE_M, fk, fk_batch, ik
 from maniskill_recon.kinematics.constants import HUB_LENGTH_M, LINK_RADIUS_M
 from maniskill_recon.motion import joint_positions, self_clearance, self_collides
 from maniskill_recon.motion.joint_planner import edge_free, rrt_connect, shortcut
@@ -193,3 +193,49 @@ def test_foot_b_may_not_sweep_through_the_module_it_stands_on_away_from_its_face
     assert len(inside) and len(above) and FOOT_END_WINDOW_M < 0.15
     assert model.foot_clearance(inside[:1])[0] < 0.0
     assert model.foot_clearance(above[:1])[0] > 0.0
+
+
+def test_a_walk_whose_last_landing_leaves_the_arm_stuck_detours() -> None:
+    """``finish`` refuses the end state with the free foot left on the start face: the walk goes
+    round through another face; refusing every end keeps the free direct step."""
+    from maniskill_recon.assets import default_task
+    from maniskill_recon.motion import SurfaceMap, walking
+
+    config = default_task().initial
+    smap = SurfaceMap.build(config)
+    a = min(smap.graph)
+    b = min(smap.graph[a])
+    q = next(x for x in ik(np.linalg.inv(smap.foothold(a, 0)) @ smap.foothold(b, 0)))
+    # standing on b with foot_b on a: walk back onto a
+    start = walking.ArmState(smap.foothold(a, 0), q).swapped(smap.foothold(b, 0))
+    centre_a = smap.foothold(a, 0)[:3, 3]
+
+    def not_from_b(after: walking.ArmState) -> bool:
+        free_foot = (after.root @ fk(after.q))[:3, 3]
+        return float(np.linalg.norm(free_foot - smap.foothold(b, 0)[:3, 3])) > 0.05
+
+    end, stats = walking.walk(config, smap, [b, a], start, finish=not_from_b)
+    assert stats["nodes"][0] == b and stats["nodes"][-1] == a and len(stats["nodes"]) >= 3
+    assert np.linalg.norm(end.root[:3, 3] - centre_a) < 1e-6
+    assert not_from_b(end)
+    # when no landing passes, the detours run out (bounded) and a free last step is kept
+    end, stats = walking.walk(config, smap, [b, a], start, finish=lambda after: False)
+    assert stats["nodes"][-1] == a and np.linalg.norm(end.root[:3, 3] - centre_a) < 1e-6
+
+
+def test_a_lift_from_a_roll_at_its_stop_stays_on_its_branch() -> None:
+    """A re-rooted posture with j1 at -pi (IK reports a hair past it as +pi): the lift keeps j1 at
+    its stop instead of jumping to another branch (which needed 1.8e5 samples and no continuous
+    motion); a line that cannot be sampled continuously is refused."""
+    from maniskill_recon.motion.handling import dense_line
+    from maniskill_recon.motion.trajectory import translated
+    from maniskill_recon.motion.walking import lift
+
+    q = np.array([-np.pi, -1.023, 2.666 * -1, 2.118, np.pi / 2])
+    up = lift(q, MODULE_EDGE_M)
+    assert 2 < len(up) < 500
+    assert np.abs(np.diff(up, axis=0)).max() < 0.1  # continuous
+    assert np.all(up[:, 0] == -np.pi)
+    T = fk(q)
+    with pytest.raises(ValueError, match="leaves its IK branch"):
+        dense_line(T, translated(T, 0.3 * T[:3, 2]), q)  # without roll_stops: the branch jumps

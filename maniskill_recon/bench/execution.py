@@ -64,8 +64,13 @@ COLUMNS = [
     "dock_angle_error_deg",
     "pos_error_mm",
     "angle_error_deg",
+    "bus_drift_mm",
+    "bus_rotation_deg",
+    "momentum_ratio",
     "reason",
 ]
+#: The runs of the arm-aware plan: (walking, bus); per-move rows for the simulated walks.
+RUNS = (("physical", "fixed"), ("kinematic", "fixed"), ("physical", "free"))
 
 
 def _plan_row(task: Task, name: str, time_limit: float, seed: int) -> tuple[dict[str, Any], Plan | None]:
@@ -96,12 +101,16 @@ def _contact_columns(tally: dict[str, dict[str, float]]) -> dict[str, Any]:
 
 def _exec_rows(report: dict[str, Any], per_move: bool = True) -> list[dict[str, Any]]:
     rows = []
+    free = report["bus"]["mode"] == "free"
     for m in report["moves"]:
         walk = m.get("walk", {})
         tally = merge([t for t in (m.get("contacts"), walk.get("contacts")) if t])
         rows.append(
             dict(
-                row=f"move {m['index']}",
+                row=f"move {m['index']}" + (" (free bus)" if free else ""),
+                bus_drift_mm=m.get("bus_drift_mm"),
+                bus_rotation_deg=m.get("bus_rotation_deg"),
+                momentum_ratio=m.get("momentum_ratio"),
                 planner="arm_aware",
                 moves=1,
                 success=m["success"],
@@ -136,7 +145,10 @@ def _exec_rows(report: dict[str, Any], per_move: bool = True) -> list[dict[str, 
         rows = []
     rows.append(
         dict(
-            row=f"execution total ({report['walking']} walking)",
+            row=f"execution total ({report['walking']} walking, {report['bus']['mode']} bus)",
+            bus_drift_mm=report["bus"].get("drift_mm"),
+            bus_rotation_deg=report["bus"].get("rotation_deg"),
+            momentum_ratio=report["bus"].get("momentum_ratio"),
             planner="arm_aware",
             moves=report["moves_done"],
             success=report["success"],
@@ -179,13 +191,18 @@ def _bench_task(args: argparse.Namespace, task: Task) -> tuple[list[dict[str, An
             f"{row['plan_wall_s']:.1f} s"
         )
     reports: dict[str, dict[str, Any]] = {}
+    buses = [b for b in args.buses.split(",") if b]
     if plans["arm_aware"] is not None and plans["arm_aware"].moves:
-        for walking in ("physical", "kinematic"):
-            report = reports[walking] = execute_plan(task, plans["arm_aware"], walking=walking)
+        for walking, bus in RUNS:
+            if bus not in buses:
+                continue
+            key = walking if bus == "fixed" else f"{walking}-{bus}-bus"
+            report = reports[key] = execute_plan(task, plans["arm_aware"], walking=walking, bus=bus)
             rows += _exec_rows(report, per_move=walking == "physical")
             t = report["totals"]
             print(
-                f"{task.name} {walking} walking: executed {report['moves_done']}/{report['moves_total']} "
+                f"{task.name} {walking} walking, {bus} bus: executed "
+                f"{report['moves_done']}/{report['moves_total']} "
                 f"moves: success {report['success']}  walking {t['walking_steps']}  sim "
                 f"{t['sim_time_s']:.1f} s  wall {t['wall_time_s']:.1f} s  sim/wall {t['sim_to_wall']:.3f}"
                 + (f"  ({report['reason']})" if report["reason"] else "")
@@ -198,6 +215,9 @@ def _bench_task(args: argparse.Namespace, task: Task) -> tuple[list[dict[str, An
 def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
     os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))  # SAPIEN wants one
     names = ["example-L4"] if args.quick else [n for n in args.exec_tasks.split(",") if n]
+    bad = sorted({b for b in args.buses.split(",") if b} - {"fixed", "free"})
+    if bad:
+        raise ValueError(f"--buses takes fixed and/or free, not {','.join(bad)}")
     tasks = [bundled_task(n) for n in names]  # an unknown name fails here, before any work
     rows: list[dict[str, Any]] = []
     reports: dict[str, dict] = {}
@@ -222,7 +242,11 @@ def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
         "carried module on its retreat/dock line; dock_*: the docking error measured before the latch "
         "to the structure (total row: the maximum over the moves); max_path_deviation_mm: foot_b's "
         "largest distance from its planned path (a move fails above 10 mm, the planner's clearance); "
-        "sim_to_wall = simulated / wall-clock time (one process, CPU physx)."
+        "sim_to_wall = simulated / wall-clock time (one process, CPU physx). 'free bus' rows: the same "
+        "plan on a free-floating structure (one rigid body of the welded modules, the root of the arm's "
+        "articulation; errors in its frame): bus_drift_mm / bus_rotation_deg, how far the move moved "
+        "the structure's centroid and turned it; momentum_ratio, the largest drift of the total linear "
+        "momentum within one episode over the arm's peak link momentum in it (the target is 1e-4)."
     )
     extra = {
         "execution": reports,

@@ -13,7 +13,7 @@ arm): :func:`detours`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -95,7 +95,10 @@ class HandlingSetup:
     local face foot_b docks on (free before and after the move). ``grasp_frames``: the 4 foot
     frames on it at the pick (one per 90-degree roll); ``module_in_foot[r]``: the module's pose in
     foot_b's frame when latched with roll ``r``. ``path``: the Fig. 11 handling path (foot_a frame)
-    with roll ``roll``; ``durations``: its retreat, swing segment(s) and dock times in seconds.
+    with roll ``roll``; ``load``: ``(module pose in foot_b's frame, mass kg, inertia)`` of the
+    carried module (what the durations are timed for); ``durations``: the path's retreat, swing
+    segment(s) and dock times in seconds, computed on first use (the planners ask for many setups
+    and time none of them).
     """
 
     move: Move
@@ -108,7 +111,15 @@ class HandlingSetup:
     grasp_frames: np.ndarray
     module_in_foot: np.ndarray
     path: HandlingPath
-    durations: tuple[float, ...]
+    load: tuple[np.ndarray, float, np.ndarray]
+    _durations: tuple[float, ...] | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def durations(self) -> tuple[float, ...]:
+        if self._durations is None:
+            object.__setattr__(self, "_durations", durations_of(self.path, self.load))
+        assert self._durations is not None
+        return self._durations
 
     @property
     def init_qpos(self) -> np.ndarray:
@@ -120,7 +131,14 @@ class HandlingSetup:
         measured root of a walking arm, within millimetres of the face. foot_b's world path is
         unchanged (its joints re-solved: :meth:`HandlingPath.rebased`); so are the durations."""
         root = np.asarray(root, dtype=float)
-        return replace(self, base_pose=root, path=self.path.rebased(_inv(root) @ self.base_pose))
+        moved = self.path.rebased(_inv(root) @ self.base_pose)
+        return replace(self, base_pose=root, path=moved, _durations=self.durations)
+
+    def latch_step(self, dt: float, settle_steps: int = 20) -> int:
+        """The row of :meth:`joint_targets` where the carry begins: after the approach and the
+        pause for the latch."""
+        full = self.path.trajectory(dt, self.durations)
+        return int(np.count_nonzero(full.t <= self.durations[0] + 1e-9)) + settle_steps // 2
 
     def joint_targets(self, dt: float, settle_steps: int = 20, velocities: bool = False) -> np.ndarray:
         """Scripted episode, one row per control step: ``(N, 5)`` ``pd_joint_pos`` targets, or
@@ -233,25 +251,34 @@ def max_point_step(qs: np.ndarray, corners: np.ndarray = LOAD_CORNERS) -> float:
     return float(moved + LINK_RADIUS_M * dq.sum(axis=1).max())
 
 
+#: The most samples :func:`dense_line` tries (a 2.5 m line at 1 cm steps needs about 250).
+MAX_LINE_SAMPLES = 2000
+
+
 def dense_line(
     T0: np.ndarray,
     T1: np.ndarray,
     q0: np.ndarray,
     corners: np.ndarray = LOAD_CORNERS,
     guide: np.ndarray | None = None,
+    roll_stops: bool = False,
 ) -> np.ndarray:
     """The Cartesian line ``T0 -> T1`` (from IK branch ``q0``, on the branches of the ``guide``
     line when given: a handling path's own coarse line, which its executed line follows too),
     sampled until no point of the arm or of the box with ``corners`` at foot_b (a load by
     default) moves more than :data:`SWEEP_STEP_M` between two samples (:func:`max_point_step`).
-    Raises ``ValueError`` where IK fails on the line."""
+    Raises ``ValueError`` where IK fails on the line, and where no sampling up to
+    :data:`MAX_LINE_SAMPLES` meets the step: the IK branch jumps on the way (a joint limit or a
+    singularity), so the line is no continuous motion of the arm."""
     n = 11
     while True:
-        line = cartesian_line(T0, T1, n, q0, guide)
+        line = cartesian_line(T0, T1, n, q0, guide, roll_stops)
         step = max_point_step(line, corners)
-        if step <= SWEEP_STEP_M or n > 2000:
+        if step <= SWEEP_STEP_M:
             return line
-        n = int(np.ceil((n - 1) * 1.2 * step / SWEEP_STEP_M)) + 1
+        if n >= MAX_LINE_SAMPLES:
+            raise ValueError(f"the line leaves its IK branch ({step * 1e3:.0f} mm jump at {n} samples)")
+        n = min(MAX_LINE_SAMPLES, int(np.ceil((n - 1) * 1.2 * step / SWEEP_STEP_M)) + 1)
 
 
 def swing_samples(path: HandlingPath) -> np.ndarray:
@@ -400,4 +427,4 @@ def plan_handling(
     _, _, path, swing, (base, P_base, g, frames, r) = chosen
     in_foot = np.stack([_inv(F) @ M_s for F in frames])
     load = (in_foot[r], *module_mass(config.types[i]))
-    return HandlingSetup(move, i, base, g, r, P_base, M_t, frames, in_foot, path, durations_of(path, load))
+    return HandlingSetup(move, i, base, g, r, P_base, M_t, frames, in_foot, path, load)

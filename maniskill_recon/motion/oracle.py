@@ -58,7 +58,6 @@ from maniskill_recon.motion.surface_map import (
     face_frame,
     face_frames,
 )
-from maniskill_recon.motion.timing import durations_of
 from maniskill_recon.motion.trajectory import HandlingPath
 
 #: The canonical base: foot_a on the +z face of cell (0, 0, 0), roll 0.
@@ -353,7 +352,7 @@ class CarryOracle:
             load = (in_foot[chosen.roll], *module_mass(config.types[i]))
             yield HandlingSetup(
                 move, i, chosen.base, chosen.grasp, chosen.roll, chosen.P_base, M_t, chosen.frames,
-                in_foot, path, durations_of(path, load),
+                in_foot, path, load,
             )  # fmt: skip
 
     def bases(self, config: Configuration, move: Move) -> dict[tuple[int, int], float]:

@@ -41,15 +41,17 @@ def self_clearance(q: np.ndarray) -> np.ndarray:
         np.broadcast_to(FOOT_TILES[:, :3], (len(q), 9, 3)),
         (fk_batch(q) @ FOOT_TILES.T)[:, :3].swapaxes(1, 2),
     )
-    gaps = [segment_distance(J[:, i], J[:, i + 1], J[:, k], J[:, k + 1]) - 2 * r for i, k in LINK_PAIRS]
+    i, k = (np.array(x) for x in zip(*LINK_PAIRS, strict=True))
+    gaps = [segment_distance(J[:, i], J[:, i + 1], J[:, k], J[:, k + 1]).min(axis=1) - 2 * r]
     half_hub = (HUB_LENGTH_M / 2) * pitch_axis(q)[:, None]
     for tiles, links, hubs in zip(feet, FOOT_LINKS, FOOT_HUBS, strict=True):
-        for k in links:
-            d = point_segment_distance(tiles, J[:, k, None], J[:, k + 1, None])
-            gaps.append(d.min(axis=1) - rt - r)
-        for k in hubs:  # out of the links' plane, where a rolled foot_b plate can reach them
-            d = point_segment_distance(tiles, J[:, k, None] - half_hub, J[:, k, None] + half_hub)
-            gaps.append(d.min(axis=1) - rt - r)
+        # the links and the hubs (out of the links' plane, where a rolled foot_b plate can reach
+        # them) near this foot, as one batch of segments (N, S, 3)
+        links, hubs = list(links), list(hubs)
+        a = np.concatenate([J[:, links], J[:, hubs] - half_hub], axis=1)
+        b = np.concatenate([J[:, [n + 1 for n in links]], J[:, hubs] + half_hub], axis=1)
+        d = point_segment_distance(tiles[:, None], a[:, :, None], b[:, :, None])
+        gaps.append(d.min(axis=(1, 2)) - rt - r)
     between = np.linalg.norm(feet[0][:, :, None] - feet[1][:, None], axis=-1)
     gaps.append(between.min(axis=(1, 2)) - 2 * rt)
     return np.min(np.stack(gaps), axis=0)

@@ -158,19 +158,20 @@ def chain_clearance(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) ->
     R, t = np.swapaxes(P_a[..., :3, :3], -1, -2), P_a[..., None, :3, 3]
     a, b = a @ R + t, b @ R + t
     cubes = np.asarray(cube_centres, dtype=float).reshape(-1, 3)
-    best = np.full(a.shape[:-2], np.inf)
+    shape = a.shape[:-2]
+    a, b = a.reshape(-1, a.shape[-2], 3), b.reshape(-1, b.shape[-2], 3)
+    best = np.full(len(a), np.inf)
     # broad phase: a segment farther from a cube's centre than its half length plus the cube's
-    # half diagonal plus the margin cannot be near it
+    # half diagonal plus the margin cannot be near it; the near (posture, segment, cube) triples
+    # then go to the exact distance in one batch
     mid, half_len = (a + b) / 2, np.linalg.norm(b - a, axis=-1) / 2
     reach = half_len + math.sqrt(3) * L / 2 + COLLISION_MARGIN_M + 0.1
-    for c in cubes:
-        near = np.linalg.norm(mid - c, axis=-1) < reach
-        if not near.any():
-            continue
-        d = np.full(near.shape, np.inf)
-        d[near] = segment_box_distance(a[near] - c, b[near] - c, L / 2)
-        best = np.minimum(best, d.min(axis=-1))
-    return best
+    gap = mid[:, :, None, :] - cubes
+    n, k, c = np.nonzero(np.einsum("nkci,nkci->nkc", gap, gap) < (reach * reach)[:, :, None])
+    if len(n):
+        d = segment_box_distance(a[n, k] - cubes[c], b[n, k] - cubes[c], L / 2)
+        np.minimum.at(best, n, d)
+    return best.reshape(shape)
 
 
 def chain_collides(

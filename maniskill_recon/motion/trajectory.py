@@ -163,9 +163,12 @@ def solve_poses(
     q_ref: ArrayLike,
     what: str = "pose",
     refs: np.ndarray | None = None,
+    roll_stops: bool = False,
 ) -> np.ndarray:
     """IK of each pose, taking the branch nearest the previous solution (``(n, 5)``), or nearest
     ``refs[k]`` for pose ``k`` when per-pose references are given (:func:`guide_refs`).
+    ``roll_stops``: a roll joint may stay at its +-pi stop (:func:`_at_roll_stops`): for motions
+    that start from a measured or re-rooted posture standing there.
 
     The distance is the plain (unwrapped) joint difference: every joint is limited to at most
     ``[-pi, pi]``, so a joint cannot pass through +-pi and the wrapped distance would be wrong.
@@ -182,8 +185,35 @@ def solve_poses(
         cand = ik(P[k], q_ref=ref) if singular[k] else sols[k][valid[k]]
         if len(cand) == 0:
             raise ValueError(f"{what} unreachable at step {k}")
+        if roll_stops:
+            cand = _at_roll_stops(cand, ref)
         prev = out[k] = cand[int(np.argmin(np.linalg.norm(cand - ref, axis=1)))]
     return out
+
+
+#: A roll joint standing at its +-pi stop: IK reports the angle in ``[-pi, pi)``, so a hair past
+#: -pi reads as +pi - hair, 2 pi away. Within this of the stop it is the stop itself.
+ROLL_STOP_SLACK_RAD = 1e-6
+_ROLLS = (0, 4)
+
+
+def _at_roll_stops(cand: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``cand`` plus, for each solution with a roll joint read on the far side of the +-pi wrap
+    from ``ref`` but within :data:`ROLL_STOP_SLACK_RAD` of the stop on ``ref``'s side, that
+    solution at the stop (the same pose: without it the nearest branch would be another one)."""
+    alt = cand.copy()
+    changed = np.zeros(len(cand), dtype=bool)
+    for j in _ROLLS:
+        lo, hi = JOINT_LIMITS_RAD[j]
+        shifted = alt[:, j] - 2.0 * np.pi * np.round((alt[:, j] - ref[j]) / (2.0 * np.pi))
+        near = (
+            (shifted != alt[:, j])
+            & (shifted >= lo - ROLL_STOP_SLACK_RAD)
+            & (shifted <= hi + ROLL_STOP_SLACK_RAD)
+        )
+        alt[near, j] = np.clip(shifted[near], lo, hi)
+        changed |= near
+    return np.vstack([cand, alt[changed]]) if changed.any() else cand
 
 
 def guide_refs(guide: np.ndarray, s: ArrayLike) -> np.ndarray:
@@ -204,10 +234,16 @@ def guide_refs(guide: np.ndarray, s: ArrayLike) -> np.ndarray:
 
 
 def cartesian_line(
-    T0: np.ndarray, T1: np.ndarray, n: int, q_ref: ArrayLike, guide: np.ndarray | None = None
+    T0: np.ndarray,
+    T1: np.ndarray,
+    n: int,
+    q_ref: ArrayLike,
+    guide: np.ndarray | None = None,
+    roll_stops: bool = False,
 ) -> np.ndarray:
     """Joint vectors (``(n, 5)``) along the straight foot_b line from ``T0`` to ``T1`` (both included),
-    on the branches of the ``guide`` line (:func:`guide_refs`) when one is given.
+    on the branches of the ``guide`` line (:func:`guide_refs`) when one is given (``roll_stops``:
+    :func:`solve_poses`).
 
     Raises ``ValueError("cartesian line unreachable at step k")`` when pose ``k`` has no IK solution.
     """
@@ -220,7 +256,7 @@ def cartesian_line(
     else:
         poses = np.stack([interpolate_pose(T0, T1, x) for x in s])
     refs = None if guide is None else guide_refs(guide, s)
-    return solve_poses(poses, q_ref, "cartesian line", refs)
+    return solve_poses(poses, q_ref, "cartesian line", refs, roll_stops)
 
 
 def translated(T: np.ndarray, offset: np.ndarray) -> np.ndarray:

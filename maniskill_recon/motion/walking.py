@@ -40,7 +40,7 @@ from maniskill_recon.motion.handling import (
     _inv,
     dense_line,
 )
-from maniskill_recon.motion.joint_planner import Blocked, rrt_connect
+from maniskill_recon.motion.joint_planner import Blocked, edge_free, rrt_connect
 from maniskill_recon.motion.self_collision import SELF_GAP_M, self_clearance, self_collides
 from maniskill_recon.motion.surface_map import (
     COLLISION_MARGIN_M,
@@ -191,7 +191,8 @@ def lift(q: np.ndarray, height: float = L) -> np.ndarray:
     T = fk(q)
     for k in range(9, 0, -1):
         try:
-            line = dense_line(T, translated(T, height * k / 9 * T[:3, 2]), q, PLATE_CORNERS)
+            # the walks leave a roll joint at its +-pi stop (a re-rooted posture): it may stay there
+            line = dense_line(T, translated(T, height * k / 9 * T[:3, 2]), q, PLATE_CORNERS, roll_stops=True)
             break
         except ValueError:
             continue
@@ -329,10 +330,16 @@ def _upright(q: np.ndarray) -> np.ndarray:
 
 
 def plan_swing(
-    root: np.ndarray, q0: np.ndarray, ends: list[tuple[int, np.ndarray]], cubes: np.ndarray, land: bool
+    root: np.ndarray,
+    q0: np.ndarray,
+    ends: list[tuple[int, np.ndarray]],
+    cubes: np.ndarray,
+    land: bool,
+    rrt: bool = True,
 ) -> tuple[int, np.ndarray, Swing]:
     """The swing from ``q0`` to one of ``ends`` (``(roll, q)``) with the fewest colliding samples,
-    then the least joint travel: ``(colliding samples, q_end, swing)``."""
+    then the least joint travel: ``(colliding samples, q_end, swing)``. Direct swings first, then
+    through the upright arm, then (``rrt``, the costly last resort: seconds) RRT-Connect."""
     options = []
 
     def add(q1: np.ndarray, height: float | tuple[float, float], vias: Sequence[np.ndarray] = ()) -> None:
@@ -351,14 +358,22 @@ def plan_swing(
     if min(o[0] for o in options) > 0:  # every direct swing touches: stand up straight between
         for *_, q1, _ in sorted(options, key=lambda o: o[:4])[:RRT_ENDS]:
             add(q1, L, [_upright(lift(q0)[-1]), _upright(lift(q1)[-1] if land else q1)])
-    if min(o[0] for o in options) > 0:  # that touches too: rest postures from RRT-Connect
+    if rrt and min(o[0] for o in options) > 0:  # that touches too: rest postures from RRT-Connect
         limits = np.asarray(JOINT_LIMITS_RAD)
         for k, (*_, q1, _) in enumerate(sorted(options, key=lambda o: o[:4])[:RRT_ENDS]):
             model = ArmModel.for_swing(root, cubes, [q0, q1])
             h0, h1 = free_lift(q0, model.collides), free_lift(q1, model.collides) if land else 0.0
             if h0 is None or h1 is None or (not land and bool(model.collides(q1[None])[0])):
                 continue
-            a, b = lift(q0, h0)[-1], lift(q1, h1)[-1] if land else q1
+            b = lift(q1, h1)[-1] if land else q1
+            # from a folded start a lower lift can leave more room than the highest free one: a
+            # straight joint line from a lower one first (cheap), then RRT-Connect from the highest
+            low = next((h for h in (h0 / 2, h0 / 4) if edge_free(model.blocked(), lift(q0, h)[-1], b)), None)
+            if low is not None:
+                add(q1, (low, h1))
+                if options[-1][0] == 0:
+                    break
+            a = lift(q0, h0)[-1]
             for blocked in (model.blocked_away_from(a, b), model.blocked()):
                 path = rrt_connect(blocked, a, b, limits, seed=k)
                 if path is not None:
@@ -413,19 +428,22 @@ def walk(
     nodes: list[int],
     state: ArmState,
     run: Run | None = None,
+    finish: Callable[[ArmState], bool] | None = None,
 ) -> tuple[ArmState, dict[str, Any]]:
     """Walk the footholds ``nodes`` (``nodes[0]``: the root's face) from ``state``, simulating each
     swing with ``run`` when given. Every step is planned from the state the last one ended in:
     planned only, the foot lands exactly and the next root is the face's canonical frame; simulated,
     the role swap happens where foot_b really is, at the measured joints and joint rates, so the
-    errors accumulate as they would on the real arm. Returns the final state and the walk
-    statistics (``steps``, ``nodes``, ``time_s``, ``joint_travel_rad``, ``collision_samples``,
-    ``physics``: one dict per simulated swing)."""
+    errors accumulate as they would on the real arm. ``finish(state)``: whether the arm can go on
+    from a planned end state (e.g. reach a carry's start): the last step lands with the first roll
+    and IK branch whose end passes it (the best swing when none does). Returns the final state and
+    the walk statistics (``steps``, ``nodes``, ``time_s``, ``joint_travel_rad``,
+    ``collision_samples``, ``physics``: one dict per simulated swing)."""
     cubes = np.asarray(config.cells, dtype=float) * L
     path, k = list(nodes), 0
     stats = new_stats(nodes)
 
-    def step_onto(b: int) -> tuple[int, np.ndarray, Swing, np.ndarray] | None:
+    def step_onto(b: int, route: list[int]) -> tuple[int, np.ndarray, Swing, np.ndarray] | None:
         """(colliding samples, landing joints, swing, the foothold's frame with its roll)."""
         ends = [
             (r, q_step)
@@ -437,7 +455,25 @@ def walk(
             return None
         hits, q_end, sw = plan_swing(state.root, state.q, ends, cubes, land=True)
         roll = next(r for r, q_step in ends if q_step is q_end)
-        return hits, q_end, sw, smap.foothold(b, roll)
+
+        def goes_on(q: np.ndarray) -> bool:
+            return finish is None or finish(ArmState(state.root, q).swapped(smap.foothold(b, 0)))
+
+        # only a free last step is checked: the joint search above already has the fewest hits
+        if b != route[-1] or finish is None or hits > 0 or goes_on(q_end):
+            return hits, q_end, sw, smap.foothold(b, roll)
+        # the last step: a landing the arm can go on from (a folded end can leave it stuck)
+        for r, q_step in sorted(ends, key=lambda e: float(np.abs(e[1] - state.q).sum())):
+            if q_step is q_end:
+                continue
+            h, q_alt, sw_alt = plan_swing(state.root, state.q, [(r, q_step)], cubes, land=True, rrt=False)
+            if h == 0 and goes_on(q_alt):
+                return h, q_alt, sw_alt, smap.foothold(b, r)
+        # free, but a dead end: a detour may end better; kept if none does
+        stuck.append(((hits, q_end, sw, smap.foothold(b, roll)), route))
+        return None
+
+    stuck: list[tuple[tuple[int, np.ndarray, Swing, np.ndarray], list[int]]] = []
 
     detours = 0
     while k + 1 < len(path):
@@ -445,10 +481,11 @@ def walk(
         # the planned step, or when its swing touches something, the best first step of a detour;
         # a detour never leads back onto the face the other foot stands on (that is no step)
         best, candidate = None, path
+        stuck.clear()
         avoid = {(a, path[k - 1]), (path[k - 1], a)} if k > 0 else set()
         while True:
             b = candidate[k + 1]
-            got = step_onto(b)
+            got = step_onto(b, candidate)
             if got is not None and (best is None or got[0] < best[0][0]):
                 best = (got, candidate)
             if (best is not None and best[0][0] == 0) or detours >= MAX_DETOURS:
@@ -459,6 +496,8 @@ def walk(
                 candidate = path[:k] + smap.path(a, path[-1], avoid=avoid)
             except nx.NetworkXNoPath:
                 break
+        if (best is None or best[0][0] > 0) and stuck:
+            best = stuck[0][0], stuck[0][1]  # the free last step after all (the carry start decides)
         if best is None or best[0][0] > 0:
             raise WalkError(f"no collision-free step from surface node {a}")
         (_, q_step, sw, foothold), path = best

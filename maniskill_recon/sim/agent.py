@@ -54,6 +54,8 @@ class Walker5(BaseAgent):
     keyframes = dict(rest=Keyframe(qpos=np.zeros(5), pose=sapien.Pose()))
 
     arm_joint_names: tuple[str, ...] = JOINT_NAMES
+    #: The arm's own links (an articulation may hold more: a free bus, a held module).
+    arm_link_names: tuple[str, ...] = ("foot_a", "link1", "link2", "link3", "link4", "foot_b")
     #: Roll joints j1/j5 move little inertia; pitch joints j2..j4 carry the long lever arms. Stiff
     #: enough that foot_b stays within a few millimetres of its path with a carried module (the
     #: effort limits still bound the torques).

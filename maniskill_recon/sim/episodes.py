@@ -23,10 +23,13 @@ from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch
 from maniskill_recon.kinematics.constants import JOINT_VELOCITY_RAD_S
 from maniskill_recon.model import Configuration, Task
 from maniskill_recon.motion.collision import point_segment_distance
-from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L
+from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M
 from maniskill_recon.motion.trajectory import _sample_times, quintic, quintic_eval
 from maniskill_recon.motion.walking import ArmState, Run, Swing, WalkError
+from maniskill_recon.sim.bus import BusTracker
+from maniskill_recon.sim.handling_env import SpacecraftHandlingEnv
+from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
 
 ENV_ID, WALK_ENV_ID = "SpacecraftHandling-v1", "SpacecraftWalkStep-v1"
 #: A tracked motion fails its move when foot_b leaves its planned path by more than the planner's
@@ -57,22 +60,34 @@ def track(
     track = deviation = foot_path = 0.0
     tally = contacts.new_tally()
     steps = 0
-    root = u.agent.foot_a.pose.to_transformation_matrix()[0].numpy().astype(float)
-    planned = root @ fk_batch(targets[:, :5].astype(float))
-    foot = u.agent.foot_b.pose.p[0].numpy().astype(float)
+    # foot_b's path in foot_a's frame: the same on a fixed structure, and on a free one the path
+    # relative to the structure (foot_a is welded to it)
+    planned = fk_batch(targets[:, :5].astype(float))[:, :3, 3]
+    foot = _foot_b_in_foot_a(u)
+    module_at = u.module_at if u.free_bus else None
+    momentum = _Momentum() if u.free_bus else None
     info: dict = {}
     for steps, a in enumerate(targets.astype(np.float32), start=1):
         _, _, terminated, _, info = env.step(a)
         track = max(track, float(np.abs(u.agent.robot.get_qpos()[0].numpy() - a[:5]).max()))
-        contacts.add(tally, contacts.step_contacts(u.scene, *context(u)))
-        p = u.agent.foot_b.pose.p[0].numpy().astype(float)
-        deviation = max(deviation, _path_distance(p, planned[:, :3, 3], steps - 1))
+        contacts.add(tally, contacts.step_contacts(u.scene, *context(u), module_at=module_at))
+        p = _foot_b_in_foot_a(u)
+        deviation = max(deviation, _path_distance(p, planned, steps - 1))
         foot_path, foot = foot_path + float(np.linalg.norm(p - foot)), p
+        if momentum is not None:
+            momentum.add(*u.momentum())
         if frames is not None and steps % VIDEO_EVERY == 1:
             frames.append(np.asarray(env.render()[0].cpu().numpy(), dtype=np.uint8))
         if until_success and bool(terminated[0]):
             break
+    bus = dict(
+        bus_pose=u.bus_pose().to_transformation_matrix()[0].numpy().astype(float).tolist(),
+        bus_twist=u.bus_twist_now().tolist(),
+    )
+    if momentum is not None:
+        bus.update(momentum.summary())
     return dict(
+        bus,
         steps=steps,
         sim_time_s=steps / u.CONTROL_FREQ,
         max_tracking_error_rad=track,
@@ -85,6 +100,38 @@ def track(
         qd_end=u.agent.robot.get_qvel()[0].numpy().astype(float),
         info=info,
     )
+
+
+def _foot_b_in_foot_a(u: Any) -> np.ndarray:
+    a = u.agent.foot_a.pose.to_transformation_matrix()[0].numpy().astype(float)
+    b = u.agent.foot_b.pose.p[0].numpy().astype(float)
+    return a[:3, :3].T @ (b - a[:3, 3])
+
+
+class _Momentum:
+    """Total linear momentum over an episode: its drift from the first step (internal forces
+    only: it should not move) against the arm's largest link momentum."""
+
+    def __init__(self) -> None:
+        self.first: np.ndarray | None = None
+        self.last = np.zeros(3)
+        self.drift = self.peak = 0.0
+
+    def add(self, total: np.ndarray, peak: float) -> None:
+        if self.first is None:
+            self.first = total
+        self.last = total
+        self.drift = max(self.drift, float(np.linalg.norm(total - self.first)))
+        self.peak = max(self.peak, peak)
+
+    def summary(self) -> dict[str, Any]:
+        return dict(
+            momentum_first=None if self.first is None else self.first.tolist(),
+            momentum_last=self.last.tolist(),
+            momentum_drift=self.drift,
+            peak_link_momentum=self.peak,
+            momentum_ratio=self.drift / self.peak if self.peak > 0 else 0.0,
+        )
 
 
 #: Planned samples either side of the current one searched for the nearest point of the path.
@@ -179,49 +226,109 @@ def run_carry(
     perturb: Perturbation = _NO_NOISE,
     state: ArmState | None = None,
     poses: dict[int, np.ndarray] | None = None,
+    bus: BusTracker | None = None,
 ) -> dict[str, Any]:
     """One physical handling episode from ``state`` (default: at rest at the carry's start pose)
     with the modules at ``poses`` (default: their lattice poses); returns its measurements and
-    the modules' final poses."""
+    the modules' final poses (in the bus frame). On a free bus (``bus.free``) the carry is two
+    episodes: the approach onto the grasp face (a walk step; the module is part of the bus), then,
+    latched where foot_b measured it, the carry with the module welded to foot_b (momentum is
+    conserved only within one articulation: no drive between bodies is used)."""
+    bus = bus or BusTracker()
     q0, seed = perturb.start(setup.init_qpos if state is None else state.q)
+    dt = 1.0 / SpacecraftStructureEnv.CONTROL_FREQ
+    targets = connected(q0, setup.joint_targets(dt, velocities=True), dt)
+    sub = Task(task.name, config, task.target)
+    carried = f"module_{setup.move.module}"
+    feet = {"foot_a": {module_under(config, setup.base_pose)}}
+    qd0 = None if state is None else state.qd
+    approach = None
+    if bus.free:
+        n = len(targets) - len(setup.joint_targets(dt)) + setup.latch_step(dt)
+        grasp = setup.grasp_frames[setup.roll]
+        env = make_env(
+            WALK_ENV_ID, frames, task=sub, base_pose=setup.base_pose, init_qpos=q0, init_qvel=qd0,
+            foothold=grasp, dock=True, module_poses=poses, **bus.env_kwargs(),
+        )  # fmt: skip
+        try:
+            u = env.unwrapped
+            env.reset(seed=seed)
+
+            def on_face(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
+                p = env_u.in_bus(env_u.agent.foot_b.pose).p[0].numpy()
+                near = {carried} if float(np.linalg.norm(p - grasp[:3, 3])) <= DOCK_WINDOW_M else set()
+                return None, False, {**feet, "foot_b": near}
+
+            approach = track(env, targets[:n], frames, on_face, until_success=False)
+            F = u.in_bus(u.agent.foot_b.pose).to_transformation_matrix()[0].numpy().astype(float)
+        finally:
+            env.close()
+        bus.advance(approach)
+        M = (poses or {}).get(setup.move.module, pose_matrix(*_cell_of(config, setup.move.module)))
+        held = np.linalg.inv(F) @ M  # the latch: where foot_b measured the module
+        off = float(np.linalg.norm(F[:3, 3] - grasp[:3, 3]))
+        if off > SpacecraftHandlingEnv.DYNAMIC_LATCH_POS_TOL:
+            approach["latch_error"] = f"foot_b {off * 1e3:.2f} mm off the grasp face at the latch"
+        q0, qd0, targets = approach["q_end"], approach["qd_end"], targets[n:]
     env = make_env(
-        ENV_ID,
-        frames,
-        task=Task(task.name, config, task.target),
-        setup=setup,
-        base_pose=setup.base_pose,
-        init_qpos=q0,
-        init_qvel=None if state is None else state.qd,
-        module_poses=poses,
-    )
+        ENV_ID, frames, task=sub, setup=setup, base_pose=setup.base_pose, init_qpos=q0, init_qvel=qd0,
+        module_poses=poses, **(dict(bus.env_kwargs(), held=held) if bus.free else {}),
+    )  # fmt: skip
     try:
         u = env.unwrapped
         env.reset(seed=seed)
         assert (u.setup.base, u.setup.grasp_face, u.setup.roll) == (setup.base, setup.grasp_face, setup.roll)
-        carried = f"module_{setup.move.module}"
-        ends = (u.carried.pose.p[0].numpy().astype(float), setup.goal_pose[:3, 3])
-        feet = {"foot_a": {module_under(config, setup.base_pose)}}
+        ends = (u.in_bus(u.carried.pose).p[0].numpy().astype(float), setup.goal_pose[:3, 3])
+        if approach is not None:  # the module's start: where it was in the bus
+            ends = (M[:3, 3], setup.goal_pose[:3, 3])
 
         def context(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
-            p = env_u.carried.pose.p[0].numpy()
+            p = env_u.in_bus(env_u.carried.pose).p[0].numpy()
             # on the retreat or dock line (a slide along the neighbours' faces), with the window
             return carried, min(float(np.linalg.norm(p - e)) for e in ends) <= L + DOCK_WINDOW_M, feet
 
-        dt = 1.0 / u.CONTROL_FREQ
-        res = track(env, connected(q0, setup.joint_targets(dt, velocities=True), dt), frames, context)
+        res = track(env, targets, frames, context)
         info = res.pop("info")
         res.pop("steps")
-        return dict(
-            res,
-            docked=bool(info["is_docked"][0]) and bool(info["success"][0]),
-            dock_pos_error_mm=float(info["dock_pos_error"][0]) * 1e3,
-            dock_angle_error_deg=math.degrees(float(info["dock_angle_error"][0])),
-            module_pos_error_m=float(info["module_to_goal_dist"][0]),
-            module_angle_error_deg=math.degrees(float(info["module_to_goal_angle"][0])),
-            poses=[a.pose.to_transformation_matrix()[0].numpy().astype(float) for a in u.modules],
-        )
+        poses_end = u.structure_poses()
     finally:
         env.close()
+    bus.advance(res)
+    if approach is not None:
+        res = _joined(approach, res)
+    return dict(
+        res,
+        docked=bool(info["is_docked"][0]) and bool(info["success"][0]) and "latch_error" not in res,
+        dock_pos_error_mm=float(info["dock_pos_error"][0]) * 1e3,
+        dock_angle_error_deg=math.degrees(float(info["dock_angle_error"][0])),
+        module_pos_error_m=float(info["module_to_goal_dist"][0]),
+        module_angle_error_deg=math.degrees(float(info["module_to_goal_angle"][0])),
+        poses=poses_end,
+    )
+
+
+def _cell_of(config: Configuration, module: int) -> tuple[tuple[int, int, int], int]:
+    n = config.ids.index(module)
+    return config.cells[n], config.orientations[n]
+
+
+def _joined(first: dict[str, Any], second: dict[str, Any]) -> dict[str, Any]:
+    """One carry's measurements from its two episodes on a free bus (the second's end state)."""
+    out = dict(second)
+    for k in ("sim_time_s", "foot_b_path_m", "joint_travel_rad", "unexpected_contact_steps"):
+        out[k] = first[k] + second[k]
+    for k in (
+        "max_tracking_error_rad",
+        "max_path_deviation_mm",
+        "momentum_drift",
+        "momentum_ratio",
+        "peak_link_momentum",
+    ):
+        out[k] = max(first[k], second[k])
+    out["contacts"] = contacts.merge([first["contacts"], second["contacts"]])
+    if "latch_error" in first:
+        out["latch_error"] = first["latch_error"]
+    return out
 
 
 def swing_runner(
@@ -230,10 +337,13 @@ def swing_runner(
     frames: list | None,
     perturb: Perturbation = _NO_NOISE,
     poses: dict[int, np.ndarray] | None = None,
+    bus: BusTracker | None = None,
 ) -> Run:
     """``walking.walk``'s ``run``: one ``SpacecraftWalkStep-v1`` episode per swing, from the given
     state, with the modules at ``poses``; a foot that ends off its foothold (2 mm / 0.5 deg)
     raises :class:`WalkError`."""
+
+    tracker = bus or BusTracker()
 
     def run(state: ArmState, swing: Swing, target: np.ndarray, dock: bool) -> dict[str, Any]:
         root = state.root
@@ -248,6 +358,7 @@ def swing_runner(
             foothold=target,
             dock=dock,
             module_poses=poses,
+            **tracker.env_kwargs(),
         )
         try:
             u = env.unwrapped
@@ -257,7 +368,7 @@ def swing_runner(
             land_on = module_under(config, target) if dock else None
 
             def context(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
-                p = env_u.agent.foot_b.pose.p[0].numpy()
+                p = env_u.in_bus(env_u.agent.foot_b.pose).p[0].numpy()
                 near = {
                     m
                     for m, T in ((lift_from, start), (land_on, target))
@@ -270,6 +381,7 @@ def swing_runner(
             res = track(env, connected(q0, swing.targets(dt), dt), frames, context, until_success=False)
         finally:
             env.close()
+        tracker.advance(res)
         info = res.pop("info")
         res.update(
             foot_pos_error_m=float(info["foot_to_target_dist"][0]),

@@ -32,6 +32,11 @@ The carries are always simulated; the walks are simulated with the default
   ``walking="kinematic"`` the walks are not simulated: each carry then starts at rest at its
   planned start, on its face (the modules still stay where they docked).
 
+* **Free-floating spacecraft** (``bus="free"``). The structure is one free rigid body, the root
+  of the arm's articulation (:mod:`maniskill_recon.sim.bus`); every episode runs in the bus frame
+  and starts with the bus moving as the last one left it; errors are measured in its frame; each
+  move reports the bus drift and rotation and the momentum check.
+
 The arm starts on the first move's base face at that carry's start pose. A move that the arm
 cannot do (illegal, or not executable from a walkable base) stops the run before anything moves,
 with its reason; the modules stay exactly where they were. A carry that does not dock in the
@@ -48,6 +53,8 @@ import signal
 import tempfile
 import threading
 import time
+from functools import partial
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -56,23 +63,25 @@ from tqdm import tqdm
 
 import maniskill_recon.sim  # noqa: F401  (registers walker5 and the two task envs)
 from maniskill_recon import contacts
-from maniskill_recon.kinematics import fk
+from maniskill_recon.kinematics import fk, ik
 from maniskill_recon.model import Configuration, Move, Plan, Task
 from maniskill_recon.model.files import write_json_atomic
 from maniskill_recon.model.orientation import ROTATION_MATRICES
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.handling import HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.oracle import ORACLE
-from maniskill_recon.motion.surface_map import SurfaceMap
+from maniskill_recon.motion.surface_map import SurfaceMap, chain_collides
 from maniskill_recon.motion.walking import (
     ArmState,
     Run,
+    Swing,
     WalkError,
     account,
     new_stats,
     plan_swing,
     walk,
 )
+from maniskill_recon.sim.bus import BusTracker
 from maniskill_recon.sim.episodes import (
     VIDEO_EVERY,
     Perturbation,
@@ -111,32 +120,115 @@ def _to_carry_start(
     run: Run | None,
     walk_stats: dict[str, Any],
     row: dict[str, Any],
+    smap: SurfaceMap,
+    base_node: int,
 ) -> tuple[HandlingSetup, ArmState | None]:
     """After the walk onto the carry's base: the carry, seen from where foot_a really stands (a
     hair off the face), and the free foot's swing to its start pose P1 (simulated with ``run``).
     When no free swing reaches P1, the next carries from the same base in the planner's order are
-    tried (:data:`MAX_CARRY_OPTIONS`). Returns the carry and the state it starts from (None: at
-    rest at its planned start, when the walks are not simulated); raises :class:`WalkError`."""
+    tried (:data:`MAX_CARRY_OPTIONS`); when none is reachable from where the free foot stands
+    (a folded arm between two faces), the free foot first steps to another face next to the base
+    (:func:`_reposition`); RRT-Connect is the last resort. Returns the carry and the state it
+    starts from (None: at rest at its planned start, when the walks are not simulated); raises
+    :class:`WalkError`."""
     off = float(np.linalg.norm(state.root[:3, 3] - setup.base_pose[:3, 3]))
     turn = _angle_deg(state.root[:3, :3], setup.base_pose[:3, :3])
     assert off <= POS_TOL_M + 1e-6 and turn <= ANGLE_TOL_DEG + 1e-6, "the walk ends on the base"
     row["base_offset_mm"], row["base_offset_deg"] = off * 1e3, turn
     cubes = np.asarray(config.cells, dtype=float) * L
-    tried, hits = 0, 1
-    for option in ORACLE.setups(config, move, setup.base):
-        tried += 1
-        moved = option.rebased(state.root)
-        hits, _, sw = plan_swing(state.root, state.q, [(0, moved.init_qpos)], cubes, land=False)
-        if hits == 0 or tried >= MAX_CARRY_OPTIONS:
-            break
-    if hits:
-        raise WalkError(f"no collision-free swing to the start pose of {tried} carries")
-    row.update(base=list(moved.base), grasp_face=moved.grasp_face, roll=moved.roll, carry_option=tried - 1)
-    physics = run(state, sw, state.root @ fk(moved.init_qpos), False) if run else None
+    options = [
+        o.rebased(state.root) for o in islice(ORACLE.setups(config, move, setup.base), MAX_CARRY_OPTIONS)
+    ]
+    # the cheap swings for every carry first: RRT-Connect takes seconds to a minute a try
+    found = _swing_to_start(options, state, cubes, rrt=False)
+    if found is None:
+        moved = _reposition(smap, base_node, state, options, cubes, run, walk_stats)
+        if moved is not None:
+            state, found = moved
+            row["repositioned"] = True
+    if found is None:
+        found = _swing_to_start(options, state, cubes, rrt=True)
+    if found is None:
+        raise WalkError(f"no collision-free swing to the start pose of {len(options)} carries")
+    k, moved_setup, sw = found
+    row.update(
+        base=list(moved_setup.base), grasp_face=moved_setup.grasp_face, roll=moved_setup.roll, carry_option=k
+    )
+    physics = run(state, sw, state.root @ fk(moved_setup.init_qpos), False) if run else None
     account(walk_stats, state.root, cubes, sw, physics)
     if physics is None:
-        return moved, None
-    return moved, ArmState(state.root, physics["q_end"], physics["qd_end"], state.measured)
+        return moved_setup, None
+    return moved_setup, ArmState(state.root, physics["q_end"], physics["qd_end"], state.measured)
+
+
+def _reaches_a_carry(carries: list[HandlingSetup], cubes: np.ndarray, after: ArmState) -> bool:
+    """Whether a direct swing from ``after`` reaches the start of one of ``carries``."""
+    moved = [c.rebased(after.root) for c in carries]
+    return _swing_to_start(moved, after, cubes, rrt=False) is not None
+
+
+def _swing_to_start(
+    options: list[HandlingSetup], state: ArmState, cubes: np.ndarray, rrt: bool, limit: int | None = None
+) -> tuple[int, HandlingSetup, Swing] | None:
+    """The first carry of ``options`` (up to ``limit``) whose start a free swing from ``state``
+    reaches: ``(index, carry, swing)``."""
+    for k, option in enumerate(options[:limit]):
+        hits, _, sw = plan_swing(state.root, state.q, [(0, option.init_qpos)], cubes, land=False, rrt=rrt)
+        if hits == 0:
+            return k, option, sw
+    return None
+
+
+#: Carries whose start the walk's last landing must let a direct swing reach (when one can).
+FINISH_OPTIONS = 3
+#: Landings of the free foot tried by :func:`_reposition` (nearest the carry starts first).
+MAX_REPOSITIONS = 6
+
+
+def _reposition(
+    smap: SurfaceMap,
+    base_node: int,
+    state: ArmState,
+    options: list[HandlingSetup],
+    cubes: np.ndarray,
+    run: Run | None,
+    walk_stats: dict[str, Any],
+) -> tuple[ArmState, tuple[int, HandlingSetup, Swing]] | None:
+    """A step of the free foot (foot_a stays on the base) onto another face next to the base
+    from which a free swing reaches a carry's start: the new state and that swing's
+    ``(index, carry, swing)``, or None. Landings are tried nearest (in joint space) to a carry
+    start first, at most :data:`MAX_REPOSITIONS`; the step is simulated with ``run``."""
+    here = (state.root @ fk(state.q))[:3, 3]
+    starts = np.array([o.init_qpos for o in options])
+    landings = []
+    for node in sorted(smap.graph[base_node]):
+        for r in range(4):
+            pose = smap.foothold(node, r)
+            if float(np.linalg.norm(pose[:3, 3] - here)) < L / 2:  # the face it stands on
+                continue
+            for q in ik(np.linalg.inv(state.root) @ pose, tol=state.reach_tol):
+                if not chain_collides(state.root, q, cubes):
+                    landings.append((float(np.abs(starts - q).sum(axis=1).min()), node, r, q, pose))
+    landings.sort(key=lambda c: c[:3])
+    for _, _, r, q, pose in landings[:MAX_REPOSITIONS]:
+        after = ArmState(state.root, q, measured=state.measured)
+        found = _swing_to_start(options, after, cubes, rrt=False, limit=3)
+        if found is None:
+            continue
+        hits, q_end, sw = plan_swing(state.root, state.q, [(r, q)], cubes, land=True)
+        if hits:
+            continue
+        physics = run(state, sw, pose, True) if run else None
+        account(walk_stats, state.root, cubes, sw, physics)
+        walk_stats["steps"] += 1
+        if physics is None:
+            return ArmState(state.root, q_end, measured=state.measured), found
+        landed = ArmState(state.root, physics["q_end"], physics["qd_end"], state.measured)
+        # the swing to the start from where the foot really landed
+        again = _swing_to_start(options, landed, cubes, rrt=False)
+        if again is not None:
+            return landed, again
+    return None
 
 
 def _summarise_walk(stats: dict[str, Any]) -> None:
@@ -200,6 +292,22 @@ def _final_errors(task: Task, config: Configuration, poses: dict[int, np.ndarray
     )
 
 
+def _bus_totals(tracker: BusTracker) -> dict[str, Any]:
+    """The report's ``bus``: the mode, and on a free bus its whole drift and turn and the worst
+    momentum check of all episodes."""
+    if not tracker.free:
+        return dict(mode=tracker.mode)
+    total = tracker.summary()
+    return dict(
+        mode=tracker.mode,
+        episodes=len(tracker.history),
+        drift_mm=total["bus_drift_mm"],
+        rotation_deg=total["bus_rotation_deg"],
+        momentum_ratio=total["momentum_ratio"],
+        momentum_drift=total["momentum_drift"],
+    )
+
+
 def _spread(values: list[float]) -> dict[str, float | None]:
     """Median and maximum (None when empty)."""
     if not values:
@@ -234,6 +342,7 @@ def execute_plan(
     init_noise: float = 0.0,
     time_limit: float | None = None,
     progress: bool = False,
+    bus: str = "fixed",
 ) -> dict[str, Any]:
     """Execute ``plan`` move by move (see the module docstring) and return the report dict.
 
@@ -249,9 +358,19 @@ def execute_plan(
     ``time_limit`` (wall seconds): the run stops there, in a move or before one, with that
     reason; Ctrl-C stops the run too: either way the report and the video are written up to
     there (``report["interrupted"]`` for Ctrl-C). ``progress``: a progress bar over the moves.
+
+    ``bus="free"``: the structure floats free (:mod:`maniskill_recon.sim.bus`); every error is
+    measured in its frame, and each move reports how far it moved the bus (``bus_drift_mm`` of
+    the structure's centroid, ``bus_rotation_deg``) and the worst momentum drift of its episodes
+    (``momentum_ratio``: over the arm's peak link momentum); ``report["bus"]`` has the totals.
+    It needs ``walking="physical"`` (the bus moves while the arm walks).
     """
     if walking not in ("physical", "kinematic"):
         raise ValueError(f"walking must be 'physical' or 'kinematic', not {walking!r}")
+    if bus not in ("fixed", "free"):
+        raise ValueError(f"bus must be 'fixed' or 'free', not {bus!r}")
+    if bus == "free" and walking != "physical":
+        raise ValueError("bus='free' needs walking='physical': the spacecraft moves while the arm walks")
     # ManiSkill runs a full gc.collect() twice per carry env; freezing what exists now (planner
     # caches, the task) keeps those collections from walking it again for every move
     gc.freeze()
@@ -265,6 +384,7 @@ def execute_plan(
             Perturbation(seed, init_noise),
             time_limit,
             progress,
+            BusTracker(bus, centroid=np.asarray(task.initial.cells, dtype=float).mean(axis=0) * L),
         )
     finally:
         gc.unfreeze()
@@ -279,7 +399,9 @@ def _execute_plan(
     perturb: Perturbation,
     time_limit: float | None = None,
     progress: bool = False,
+    tracker: BusTracker | None = None,
 ) -> dict[str, Any]:
+    tracker = tracker or BusTracker()
     os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))  # SAPIEN wants one
     config = task.initial
     poses = {
@@ -290,6 +412,7 @@ def _execute_plan(
     base: int | None = None
     state: ArmState | None = None  # the arm as the last episode left it (None: not yet placed)
     moves: list[dict[str, Any]] = []
+    first_episode: dict[int, int] = {}  # move -> index of its first episode in tracker.history
     failed: tuple[int, str] | None = None
     wall0 = time.perf_counter()
     bar = tqdm(total=len(plan.moves), desc=f"execute {task.name}", unit="move", disable=not progress)
@@ -305,6 +428,7 @@ def _execute_plan(
         for n, move in enumerate(plan.moves):
             t0 = time.perf_counter()
             row: dict[str, Any] = dict(index=n, move=move.to_dict(), success=False)
+            first_episode[n] = len(tracker.history)
             moves.append(row)
             if time_limit is not None and time.perf_counter() - wall0 > time_limit:
                 failed = (n, f"time limit: {time_limit:g} s reached before move {n}")
@@ -320,10 +444,14 @@ def _execute_plan(
             walk_stats = new_stats(det["walk"])
             start_state = None  # kinematic walking: the carry starts at rest at its planned start
             if state is not None and smap is not None:
-                run = swing_runner(task, config, frames, perturb, poses) if physical else None
+                run = swing_runner(task, config, frames, perturb, poses, tracker) if physical else None
+                carries = list(islice(ORACLE.setups(config, move, setup.base), FINISH_OPTIONS))
+                finish = partial(_reaches_a_carry, carries, np.asarray(config.cells, dtype=float) * L)
                 try:
-                    state, walk_stats = walk(config, smap, det["walk"], state, run)
-                    setup, start_state = _to_carry_start(config, move, setup, state, run, walk_stats, row)
+                    state, walk_stats = walk(config, smap, det["walk"], state, run, finish=finish)
+                    setup, start_state = _to_carry_start(
+                        config, move, setup, state, run, walk_stats, row, smap, det["base_node"]
+                    )
                 except WalkError as err:
                     failed, row["reason"] = (n, f"walking: {err}"), f"walking: {err}"
                     _summarise_walk(walk_stats)
@@ -331,7 +459,7 @@ def _execute_plan(
                     break
             _summarise_walk(walk_stats)
             row["walk"] = walk_stats
-            res = run_carry(task, config, setup, frames, perturb, start_state, poses)
+            res = run_carry(task, config, setup, frames, perturb, start_state, poses, tracker)
             row.update({k: v for k, v in res.items() if k not in ("poses", "q_end", "qd_end", "docked")})
             row["wall_time_s"] = time.perf_counter() - t0
             for mid, T in zip(config.ids, res["poses"], strict=True):
@@ -367,6 +495,10 @@ def _execute_plan(
         if alarm:
             signal.setitimer(signal.ITIMER_REAL, 0.0)
             signal.signal(signal.SIGALRM, previous)
+    if tracker.free:  # each move's bus motion over its episodes
+        bounds = [first_episode[m["index"]] for m in moves] + [len(tracker.history)]
+        for m, a, b in zip(moves, bounds[:-1], bounds[1:], strict=True):
+            m.update(tracker.summary(a, b))
     final = _final_errors(task, config, poses)
     walks = [m["walk"] for m in moves if "walk" in m]
     carry_time = sum(m.get("sim_time_s", 0.0) for m in moves)
@@ -386,6 +518,7 @@ def _execute_plan(
         interrupted=failed is not None and failed[1].startswith("interrupted"),
         moves=moves,
         final=final,
+        bus=_bus_totals(tracker),
         totals=dict(
             sim_time_s=sim_time,
             carry_sim_time_s=carry_time,

@@ -81,6 +81,12 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
     all bodies must exist before GPU initialisation: the modules, the goal marker and the arm are
     all built in ``_load_scene``/``_load_agent``, and the attach writes kinematic poses through the
     GPU buffers. The GPU path is untested (it was written on a machine without a GPU).
+
+    **Free bus** (``bus="free"``, CPU): the structure is the free root of the arm's articulation
+    (:mod:`maniskill_recon.sim.bus`) and the episode starts latched: the module is a link welded
+    to foot_b at ``held`` (its pose in foot_b's frame; default the ideal latch of the setup's roll)
+    and the arm starts at the grasp posture. Goal, grasp and rest are measured in the bus frame;
+    the episode ends at the dock (the next one welds the module into the bus).
     """
 
     LATCH_POS_TOL = 5e-3
@@ -107,6 +113,7 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         base_pose: np.ndarray | None = None,
         init_qpos: np.ndarray | None = None,
         setup: HandlingSetup | None = None,
+        held: np.ndarray | None = None,
         robot_init_qpos_noise: float = 0.02,
         **kwargs: Any,
     ) -> None:
@@ -120,7 +127,13 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         self.setup = ORACLE.plan(self.task.initial, move, base_face) if setup is None else setup
         if base_pose is not None:  # foot_a where a walk really left it, a hair off the face
             self.setup = self.setup.rebased(base_pose)
-        self.init_qpos = self.setup.init_qpos if init_qpos is None else np.asarray(init_qpos, dtype=float)
+        free = kwargs.get("bus", "fixed") == "free"
+        if free:  # the carry starts latched: the module welded to foot_b (ideally, by default)
+            self.held = (
+                self.setup.module_in_foot[self.setup.roll] if held is None else np.asarray(held, dtype=float)
+            )
+        start = self.setup.path.q_key[0] if free else self.setup.init_qpos
+        self.init_qpos = start if init_qpos is None else np.asarray(init_qpos, dtype=float)
         self.base_pose, self.carried_index = self.setup.base_pose, self.setup.module_index
         # drives cannot be created after GPU initialisation: the GPU path attaches kinematically
         self.dynamic_payload = kwargs.get("sim_backend", "physx_cpu") in ("physx_cpu", "cpu")
@@ -134,7 +147,9 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
     # -- loading ------------------------------------------------------------------------------
     def _load_scene(self, options: dict) -> None:
         self._build_modules()
-        self.carried = self.modules[self.setup.module_index]
+        held = self.modules[self.setup.module_index] is None  # a link of the arm (free bus)
+        name = f"module_{self.setup.move.module}"
+        self.carried = self.agent.robot.links_map[name] if held else self.modules[self.setup.module_index]
         s = self.setup
         self.goal_marker = self._ghost("goal_marker", [L / 2 * 1.01] * 3, s.goal_pose, (0.1, 0.9, 0.2, 0.3))
         self._goal = self._tensor(raw_pose(s.goal_pose))
@@ -153,10 +168,11 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
             b = len(env_idx)
             self._reset_structure_and_arm(b, self.init_qpos)
             self.goal_marker.set_pose(Pose.create(self._goal.repeat(b, 1)))
-            if self.dynamic_payload:
+            if self.dynamic_payload and not self.free_bus:
                 self._unlatch()
                 self.carried._bodies[0].kinematic = True  # part of the structure until grasped
-            self._grasped[env_idx] = False
+            self._grasped[env_idx] = self.free_bus  # a free bus's carry starts latched
+            self._roll[env_idx] = self.setup.roll
             self._docked[env_idx] = False
             self._dock_pos_err[env_idx] = torch.nan
             self._dock_ang_err[env_idx] = torch.nan
@@ -166,6 +182,7 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         """foot_b's distance to the grasp face centre, its rotation error to the nearest of the
         4 rolls of the grasp frame, and that roll's index (each ``(B,)``)."""
         foot = self.agent.foot_b.pose
+        foot = self.in_bus(foot)  # the grasp frames are structure frames
         dist = torch.linalg.norm(foot.p - self._grasp_pos, dim=-1)
         R = foot.to_transformation_matrix()[:, :3, :3]
         # trace(Rg^T R) per roll -> rotation angle; the smallest angle picks the roll.
@@ -204,7 +221,10 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
 
     def _release(self) -> None:
         """Dynamic payload: foot_b lets go and the module is latched to the structure where it is
-        (kinematic from now on, at its measured pose: no snap)."""
+        (kinematic from now on, at its measured pose: no snap). On a free bus the episode ends
+        here: the next one welds the module into the bus at its measured pose."""
+        if self.free_bus:
+            return
         self._unlatch()
         body = self.carried._bodies[0]
         body.set_linear_velocity(np.zeros(3))
@@ -226,17 +246,18 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         dist, angle, roll = self._foot_errors()
         tol = self.DYNAMIC_LATCH_POS_TOL if self.dynamic_payload else self.LATCH_POS_TOL
         latch = ~self._grasped & ~self._docked & (dist < tol) & (angle < self.LATCH_ANGLE_TOL)
+        latch &= not self.free_bus
         self._roll = torch.where(latch, roll, self._roll)
         self._grasped |= latch
-        if self.dynamic_payload and bool(latch[0]):
+        if self.dynamic_payload and not self.free_bus and bool(latch[0]):
             self._latch()
         self._carry()
         pos_err, ang_err = self._goal_errors()
         release = self._grasped & (pos_err <= self.SUCCESS_POS_TOL) & (ang_err <= self.SUCCESS_ANGLE_TOL)
         if self.dynamic_payload:
             # docked once the arm has brought the module within tolerance and it has come to rest
-            v = torch.linalg.norm(self.carried.linear_velocity, dim=-1)
-            w = torch.linalg.norm(self.carried.angular_velocity, dim=-1)
+            v_rel, w_rel = self._carried_velocity_in_bus()
+            v, w = torch.linalg.norm(v_rel, dim=-1), torch.linalg.norm(w_rel, dim=-1)
             release &= (v < self.REST_SPEED) & (w < self.REST_ANGULAR_SPEED)
         if bool(release.any()):
             # the docking error, measured before the latch to the structure (and any snap)
@@ -252,8 +273,20 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         if self.gpu_sim_enabled:
             self.scene.px.gpu_apply_rigid_dynamic_data()
 
+    def _carried_velocity_in_bus(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The carried module's linear and angular velocity relative to the structure (world
+        axes): its own on a fixed bus; minus the free bus's rigid motion at its centre."""
+        v, w = self.carried.linear_velocity, self.carried.angular_velocity
+        if not self.free_bus:
+            return v, w
+        bus = self.agent.robot.links_map["bus"]
+        T = bus.pose.to_transformation_matrix()
+        com = (T[:, :3, :3] @ self._tensor(self.bus_body.com)[:, None])[..., 0] + T[:, :3, 3]
+        w_bus = bus.angular_velocity
+        return v - bus.linear_velocity - torch.linalg.cross(w_bus, self.carried.pose.p - com), w - w_bus
+
     def _goal_errors(self) -> tuple[torch.Tensor, torch.Tensor]:
-        pose = self.carried.pose
+        pose = self.in_bus(self.carried.pose)
         goal = self._goal.expand(len(pose.p), 7)
         return torch.linalg.norm(pose.p - goal[:, :3], dim=-1), quat_angle(pose.q, goal[:, 3:])
 

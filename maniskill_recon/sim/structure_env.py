@@ -30,6 +30,7 @@ from maniskill_recon.kinematics import JOINT_LIMITS_RAD
 from maniskill_recon.model import Task
 from maniskill_recon.motion.handling import L, pose_matrix
 from maniskill_recon.sim.agent import Walker5
+from maniskill_recon.sim.bus import BusBody, Walker5Bus
 from maniskill_recon.sim.task_setup import MESH_DIR
 
 
@@ -43,6 +44,12 @@ def raw_pose(T: np.ndarray) -> np.ndarray:
     return np.concatenate([pose.p, pose.q])
 
 
+def _mesh(module_type: str) -> str:
+    """The visual mesh file of a module type (the generic one for a type without its own)."""
+    mesh = MESH_DIR / f"module_{module_type}.glb"
+    return str(mesh if mesh.exists() else MESH_DIR / "module_generic.glb")
+
+
 def quat_angle(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     """Rotation angle between unit quaternions (wxyz, ``(B, 4)``); atan2 is exact near zero."""
     w = torch.abs(torch.sum(q1 * q2, dim=-1))
@@ -54,7 +61,7 @@ def quat_angle(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
 class SpacecraftStructureEnv(BaseEnv):
     """Base class: the structure of ``task.initial`` and walker5 rooted at ``base_pose``."""
 
-    SUPPORTED_ROBOTS = ["walker5"]
+    SUPPORTED_ROBOTS = ["walker5", "walker5_bus"]
     agent: Walker5
 
     SIM_FREQ = 100
@@ -99,11 +106,24 @@ class SpacecraftStructureEnv(BaseEnv):
         robot_init_qpos_noise: float = 0.02,
         init_qvel: np.ndarray | None = None,
         module_poses: dict[int, np.ndarray] | None = None,
+        bus: str = "fixed",
+        bus_twist: np.ndarray | None = None,
         **kwargs: Any,
     ) -> None:
         """``init_qvel``: the arm's joint velocities at the episode start (default at rest);
         ``module_poses``: world poses (4x4) by module id where modules do not sit at their lattice
-        pose (where an earlier episode left them): a plan executed as one continuous state."""
+        pose (where an earlier episode left them): a plan executed as one continuous state.
+        ``bus``: ``"fixed"`` (the structure is kinematic, world-fixed) or ``"free"`` (one free
+        rigid body, the root of the arm's articulation: :mod:`maniskill_recon.sim.bus`), then
+        ``bus_twist`` (6,): its start velocity (of the lattice origin) and angular velocity."""
+        if bus not in ("fixed", "free"):
+            raise ValueError(f"bus must be 'fixed' or 'free', not {bus!r}")
+        self.bus_mode = bus
+        self.bus_twist = np.zeros(6) if bus_twist is None else np.asarray(bus_twist, dtype=float).reshape(6)
+        if bus == "free":
+            robot_uids = "walker5_bus"
+            if kwargs.get("sim_backend", "physx_cpu") not in ("physx_cpu", "cpu"):
+                raise ValueError("bus='free' runs on the CPU backend (its latches are drives)")
         self.robot_init_qpos_noise = robot_init_qpos_noise
         self.init_qvel = None if init_qvel is None else np.asarray(init_qvel, dtype=float).reshape(5)
         self.module_poses = {int(k): np.asarray(v, dtype=float) for k, v in (module_poses or {}).items()}
@@ -118,11 +138,14 @@ class SpacecraftStructureEnv(BaseEnv):
     @property
     def _default_sim_config(self) -> SimConfig:
         # spacing: sub-scenes on the GPU backend must not overlap (structure plus a 2.5 m arm).
+        # A free bus uses PhysX's PGS solver: it keeps the total momentum of a carry to 9e-5 of
+        # the arm's peak link momentum where TGS (the default, kept for the fixed structure)
+        # drifts to 2e-4 (default16's first carry).
         return SimConfig(
             sim_freq=self.SIM_FREQ,
             control_freq=self.CONTROL_FREQ,
             spacing=20.0,
-            scene_config=SceneConfig(gravity=np.zeros(3)),
+            scene_config=SceneConfig(gravity=np.zeros(3), enable_tgs=not self.free_bus),
         )
 
     def _view(self, side: tuple[float, float, float], fov: float) -> Pose:
@@ -146,21 +169,68 @@ class SpacecraftStructureEnv(BaseEnv):
         return CameraConfig("render_camera", pose=pose, width=512, height=512, fov=1.0, near=0.01, far=100)
 
     # -- loading ------------------------------------------------------------------------------
+    @property
+    def free_bus(self) -> bool:
+        return self.bus_mode == "free"
+
+    #: Free bus only: the carried module's pose in foot_b's frame, where it is welded to foot_b
+    #: as a link of the arm (the carry); None when no module is carried.
+    held: np.ndarray | None = None
+
+    def _welded(self, n: int) -> bool:
+        """Whether module ``n`` is part of the free bus (every module but a held one)."""
+        return self.free_bus and n != self.carried_index
+
     def _load_agent(self, options: dict) -> None:
-        # foot_a's frame is the base face frame: the URDF root frame is foot_a's frame.
-        super()._load_agent(options, sapien_pose(self.base_pose))
         special = {"foot_a": self.FOOT_GROUPS, "foot_b": self.FOOT_GROUPS, "link4": self.LINK4_GROUPS}
+        if self.free_bus:
+            cfg = self.task.initial
+            parts = [
+                (f"module_{mid}", mtype, self._module_pose(mid, cell, o))
+                for n, (mid, mtype, cell, o) in enumerate(
+                    zip(cfg.ids, cfg.types, cfg.cells, cfg.orientations, strict=True)
+                )
+                if self._welded(n)
+            ]
+            self.bus_body = BusBody.of(parts)
+            material = sapien.physx.PhysxMaterial(0.0, 0.0, 0.0)
+            payload = None
+            if self.carried_index is not None:
+                assert self.held is not None, "a carry on a free bus starts with the module held"
+                n = self.carried_index
+                payload = (
+                    f"module_{cfg.ids[n]}",
+                    cfg.types[n],
+                    self.held,
+                    L / 2 - self.CARRIED_SHAPE_INSET_M,
+                )
+                special[payload[0]] = self.CARRIED_GROUPS
+            Walker5Bus.pending = (
+                self.bus_body, self.base_pose, material, self.MODULE_CONTACT_OFFSET_M, _mesh, payload
+            )  # fmt: skip
+            try:  # the bus frame is the lattice frame at the episode start
+                super()._load_agent(options, sapien.Pose())
+            finally:
+                Walker5Bus.pending = None
+            special["bus"] = self.MODULE_GROUPS
+        else:
+            # foot_a's frame is the base face frame: the URDF root frame is foot_a's frame.
+            super()._load_agent(options, sapien_pose(self.base_pose))
         for link in self.agent.robot.links:
             for group, value in enumerate(special.get(link.name, self.LINK_GROUPS)):
                 link.set_collision_group(group, value)
 
     def _build_modules(self) -> None:
-        """``self.modules`` (kinematic actors, in configuration order) and their lattice poses."""
+        """``self.modules`` (kinematic actors, in configuration order; None for a module welded
+        into a free bus) and their start poses."""
         cfg = self.task.initial
-        self.modules: list[Actor] = []
+        self.modules: list[Actor | None] = []
         for n, (mid, mtype, cell, orient) in enumerate(
             zip(cfg.ids, cfg.types, cfg.cells, cfg.orientations, strict=True)
         ):
+            if self.free_bus:  # welded into the bus, or held by foot_b: links of the arm
+                self.modules.append(None)
+                continue
             builder = self.scene.create_actor_builder()
             carried = n == self.carried_index and self.dynamic_payload
             # a carried module's faces slide along its neighbours' by design: frictionless (PhysX
@@ -168,12 +238,11 @@ class SpacecraftStructureEnv(BaseEnv):
             material = sapien.physx.PhysxMaterial(0.0, 0.0, 0.0)
             half = L / 2 - self.CARRIED_SHAPE_INSET_M if carried else L / 2
             builder.add_box_collision(half_size=[half] * 3, material=material)
-            mesh = MESH_DIR / f"module_{mtype}.glb"
-            builder.add_visual_from_file(str(mesh if mesh.exists() else MESH_DIR / "module_generic.glb"))
+            builder.add_visual_from_file(_mesh(mtype))
             builder.initial_pose = sapien_pose(self._module_pose(mid, cell, orient))
             if carried:
-                # a rigid body of its type's mass, kinematic (part of the structure) until the
-                # latch to foot_b makes it dynamic; the arm then moves it through the latch
+                # a rigid body of its type's mass, part of the structure (kinematic on a fixed
+                # bus, latched to a free one) until the latch to foot_b; the arm then moves it
                 mass, inertia = module_mass(mtype)
                 builder.set_mass_and_inertia(mass, sapien.Pose(), np.full(3, inertia))
                 actor = builder.build(name=f"module_{mid}")
@@ -214,11 +283,86 @@ class SpacecraftStructureEnv(BaseEnv):
         """Modules at their poses (lattice, or ``module_poses``), the arm rooted at the base at
         ``q_init`` (plus noise) with ``init_qvel``."""
         for actor, raw in zip(self.modules, self._module_poses, strict=True):
-            actor.set_pose(Pose.create(raw.repeat(b, 1)))
-        self.agent.robot.set_pose(sapien_pose(self.base_pose))
+            if actor is not None:
+                actor.set_pose(Pose.create(raw.repeat(b, 1)))
+        if self.free_bus:
+            # the bus at the lattice frame, moving rigidly with its twist (PhysX takes a root
+            # link's linear velocity at its centre of mass)
+            self.agent.robot.set_pose(sapien.Pose())
+            v, w = self.bus_twist[:3], self.bus_twist[3:]
+            v_com = v + np.cross(w, self.bus_body.com)
+            self.agent.robot.set_root_linear_velocity(self._tensor(v_com)[None].repeat(b, 1))
+            self.agent.robot.set_root_angular_velocity(self._tensor(w)[None].repeat(b, 1))
+        else:
+            self.agent.robot.set_pose(sapien_pose(self.base_pose))
         q0 = torch.as_tensor(q_init, dtype=torch.float32).repeat(b, 1)
         q0 = q0 + self.robot_init_qpos_noise * torch.randn((b, 5))
         lo, hi = (torch.tensor(v, dtype=torch.float32) for v in zip(*JOINT_LIMITS_RAD, strict=True))
         self.agent.reset(torch.clamp(q0, lo, hi))
         if self.init_qvel is not None:
             self.agent.robot.set_qvel(torch.as_tensor(self.init_qvel, dtype=torch.float32).repeat(b, 1))
+
+    # -- the bus frame ------------------------------------------------------------------------
+    def bus_pose(self) -> Pose:
+        """The structure's frame in the world (``(B,)``): the free bus's root link, or the
+        identity for the world-fixed structure. Every error is measured in this frame."""
+        if self.free_bus:
+            return self.agent.robot.links_map["bus"].pose
+        return Pose.create(self._tensor(np.array([0, 0, 0, 1, 0, 0, 0]))[None].repeat(self.num_envs, 1))
+
+    def in_bus(self, pose: Pose) -> Pose:
+        """``pose`` (world) in the bus frame."""
+        return self.bus_pose().inv() * pose if self.free_bus else pose
+
+    def bus_twist_now(self) -> np.ndarray:
+        """(6,) the bus's velocity at its frame's origin and its angular velocity (world, env 0);
+        zero for the fixed structure."""
+        if not self.free_bus:
+            return np.zeros(6)
+        link = self.agent.robot.links_map["bus"]._bodies[0]
+        w = np.asarray(link.angular_velocity, dtype=float)
+        T = self.bus_pose().to_transformation_matrix()[0].numpy().astype(float)
+        com = T[:3, :3] @ self.bus_body.com + T[:3, 3]
+        v_origin = np.asarray(link.linear_velocity, dtype=float) + np.cross(w, T[:3, 3] - com)
+        return np.concatenate([v_origin, w])
+
+    def module_at(self, point: np.ndarray) -> str:
+        """The name of the bus module nearest the world ``point`` (a contact point on the bus)."""
+        T = self.bus_pose().to_transformation_matrix()[0].numpy().astype(float)
+        local = T[:3, :3].T @ (np.asarray(point, dtype=float) - T[:3, 3])
+        names = [name for name, _, _ in self.bus_body.modules]
+        centres = np.array([P[:3, 3] for _, _, P in self.bus_body.modules])
+        return names[int(np.argmin(np.abs(centres - local).max(axis=1)))]
+
+    def momentum(self) -> tuple[np.ndarray, float]:
+        """Total linear momentum (kg m/s, world, env 0) of every dynamic body (the articulation's
+        links, a bus and a held module among them, and a carried module) and the largest momentum
+        of one link of the arm itself."""
+        total, peak = np.zeros(3), 0.0
+        for link in self.agent.robot.links:
+            body = link._bodies[0]
+            p = float(body.mass) * np.asarray(body.linear_velocity, dtype=float)
+            total += p
+            if link.name in self.agent.arm_link_names:
+                peak = max(peak, float(np.linalg.norm(p)))
+        for actor in self.modules:
+            if actor is not None and not actor._bodies[0].kinematic:
+                body = actor._bodies[0]
+                total += float(body.mass) * np.asarray(body.linear_velocity, dtype=float)
+        return total, peak
+
+    def structure_poses(self) -> list[np.ndarray]:
+        """Every module's pose (4x4, configuration order) in the bus frame now: a module of a free
+        bus where it was welded, a held or carried one where the arm has it."""
+        cfg = self.task.initial
+        out = []
+        for n, (mid, cell, o) in enumerate(zip(cfg.ids, cfg.cells, cfg.orientations, strict=True)):
+            if self.free_bus and n == self.carried_index:
+                pose = self.in_bus(self.agent.robot.links_map[f"module_{mid}"].pose)
+            elif self.modules[n] is not None:
+                pose = self.in_bus(self.modules[n].pose)
+            else:
+                out.append(self._module_pose(mid, cell, o))
+                continue
+            out.append(pose.to_transformation_matrix()[0].numpy().astype(float))
+        return out

@@ -116,7 +116,7 @@ class SpacecraftWalkStepEnv(SpacecraftStructureEnv):
 
     # -- task interface -----------------------------------------------------------------------
     def _errors(self) -> tuple[torch.Tensor, torch.Tensor]:
-        foot = self.agent.foot_b.pose
+        foot = self.in_bus(self.agent.foot_b.pose)  # the foothold is a structure frame
         target = self._target.expand(len(foot.p), 7)
         return torch.linalg.norm(foot.p - target[:, :3], dim=-1), quat_angle(foot.q, target[:, 3:])
 

@@ -456,18 +456,28 @@ def walk(
         hits, q_end, sw = plan_swing(state.root, state.q, ends, cubes, land=True)
         roll = next(r for r, q_step in ends if q_step is q_end)
 
-        def goes_on(q: np.ndarray) -> bool:
-            return finish is None or finish(ArmState(state.root, q).swapped(smap.foothold(b, 0)))
+        def goes_on(q: np.ndarray, r: int) -> bool:
+            """Whether ``finish`` passes the planned end: landed at ``q`` (roll ``r``), swapped onto
+            the face's canonical frame as seen from this (perhaps measured) root."""
+            if finish is None:
+                return True
+            landed = state.root @ fk(q) @ _inv(smap.foothold(b, r))
+            try:
+                return finish(
+                    ArmState(state.root, q, measured=state.measured).swapped(landed @ smap.foothold(b, 0))
+                )
+            except WalkError:
+                return False
 
         # only a free last step is checked: the joint search above already has the fewest hits
-        if b != route[-1] or finish is None or hits > 0 or goes_on(q_end):
+        if b != route[-1] or finish is None or hits > 0 or goes_on(q_end, roll):
             return hits, q_end, sw, smap.foothold(b, roll)
         # the last step: a landing the arm can go on from (a folded end can leave it stuck)
         for r, q_step in sorted(ends, key=lambda e: float(np.abs(e[1] - state.q).sum())):
             if q_step is q_end:
                 continue
             h, q_alt, sw_alt = plan_swing(state.root, state.q, [(r, q_step)], cubes, land=True, rrt=False)
-            if h == 0 and goes_on(q_alt):
+            if h == 0 and goes_on(q_alt, r):
                 return h, q_alt, sw_alt, smap.foothold(b, r)
         # free, but a dead end: a detour may end better; kept if none does
         stuck.append(((hits, q_end, sw, smap.foothold(b, roll)), route))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, MODULE_EDGE_M, fk, fk_batch, ik
@@ -32,6 +32,8 @@ def _dense(a: np.ndarray, b: np.ndarray, n: int = 2001) -> np.ndarray:
 
 @settings(max_examples=200, deadline=None)
 @given(points, points, points, points)
+# nearly parallel segments sharing an endpoint (s = 0 alone gave 6e-8 instead of 0)
+@example(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), np.array([0.0, 5.960464477539063e-08, 1.0]))
 def test_segment_distance_is_the_dense_minimum(p1, q1, p2, q2) -> None:
     if np.linalg.norm(q1 - p1) < 1e-3 or np.linalg.norm(q2 - p2) < 1e-3:
         return

@@ -53,7 +53,25 @@ def segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndar
     t = (b * s + f) / e
     s = np.where(t < 0.0, np.clip(-c / a, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / a, 0.0, 1.0), s))
     t = np.clip(t, 0.0, 1.0)
-    return np.linalg.norm(p1 + s[..., None] * d1 - (p2 + t[..., None] * d2), axis=-1)
+    dist = np.linalg.norm(p1 + s[..., None] * d1 - (p2 + t[..., None] * d2), axis=-1)
+    near = parallel & (denom > 0.0)
+    if np.any(near):
+        # nearly (not exactly) parallel segments: s = 0 is off by up to their deviation from
+        # parallel; the closest pair then has an endpoint of one of them, and the four endpoint
+        # distances are exact (exactly parallel ones are exact already)
+        shape = np.shape(dist)
+        P1, Q1, P2, Q2 = (np.broadcast_to(x, (*shape, 3))[near] for x in (p1, q1, p2, q2))
+        ends = np.minimum.reduce(
+            [
+                point_segment_distance(P1, P2, Q2),
+                point_segment_distance(Q1, P2, Q2),
+                point_segment_distance(P2, P1, Q1),
+                point_segment_distance(Q2, P1, Q1),
+            ]
+        )
+        dist = np.array(dist, dtype=float)
+        dist[near] = np.minimum(dist[near], ends)
+    return dist
 
 
 def segment_box_distance(a: np.ndarray, b: np.ndarray, half: float | np.ndarray) -> np.ndarray:

@@ -278,9 +278,9 @@ def run_carry(
         u = env.unwrapped
         env.reset(seed=seed)
         assert (u.setup.base, u.setup.grasp_face, u.setup.roll) == (setup.base, setup.grasp_face, setup.roll)
-        ends = (u.in_bus(u.carried.pose).p[0].numpy().astype(float), setup.goal_pose[:3, 3])
-        if approach is not None:  # the module's start: where it was in the bus
-            ends = (M[:3, 3], setup.goal_pose[:3, 3])
+        # the module's start (on a free bus held already: where it was in the bus) and its goal
+        start = M[:3, 3] if approach is not None else u.in_bus(u.carried.pose).p[0].numpy().astype(float)
+        ends = (start, setup.goal_pose[:3, 3])
 
         def context(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
             p = env_u.in_bus(env_u.carried.pose).p[0].numpy()

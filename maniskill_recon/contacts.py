@@ -64,12 +64,15 @@ def step_contacts(
     carried_window: bool = False,
     feet_on: Mapping[str, Collection[str]] | None = None,
     module_at: Callable[[np.ndarray], str] | None = None,
+    unexpected: list[dict[str, Any]] | None = None,
 ) -> dict[str, tuple[float, float]]:
     """``{class: (largest expected impulse, largest unexpected impulse)}`` of this step's contacts
     in ``scene`` (a ManiSkill scene). ``carried``: the carried module's name; ``carried_window``:
     whether its contacts with the structure are expected now; ``feet_on``: per foot, the modules
     it may touch now (the face it stands on or docks onto); ``module_at``: for a free-floating
-    structure (a body named :data:`BUS`), the module a contact point (world) lies on."""
+    structure (a body named :data:`BUS`), the module a contact point (world) lies on;
+    ``unexpected``: when given, each unexpected contact is appended to it (class, bodies, impulse,
+    deepest penetration in mm, world point), to say in a failure what touched what."""
     feet_on = feet_on or {}
     out = {c: (0.0, 0.0) for c in CLASSES}
     for contact in scene.px.get_contacts():
@@ -92,6 +95,17 @@ def step_contacts(
             expected = False
         e, u = out[cls]
         out[cls] = (max(e, impulse), u) if expected else (e, max(u, impulse))
+        if not expected and unexpected is not None:
+            deepest = min(contact.points, key=lambda p: float(p.separation))
+            unexpected.append(
+                dict(
+                    contact=cls,
+                    bodies=sorted((a, b)),
+                    impulse=impulse,
+                    depth_mm=max(0.0, -float(deepest.separation) * 1e3),
+                    point=[float(x) for x in deepest.position],
+                )
+            )
     return out
 
 

@@ -141,6 +141,29 @@ def test_role_swap_carries_the_joint_rates_and_keeps_one_branch_rule() -> None:
         assert ArmState(root, q).swapped(new_root).qd.tolist() == [0.0] * 5
 
 
+def test_role_swap_rates_at_the_roll_stop_are_the_arm_rates() -> None:
+    """A swap whose new j1 stands at its -pi stop (the folded arm of default16's move 10): j1
+    reads on either side of the wrap a moment apart. The rates stay those of the motion (without
+    the wrapped difference they were ~1e5 rad/s, and the next episode whipped a foot into a
+    module)."""
+    from maniskill_recon.kinematics import fk
+    from maniskill_recon.model.orientation import DIRECTION_TUPLES
+    from maniskill_recon.motion import face_frame
+    from maniskill_recon.motion.walking import ArmState, reroot
+
+    stand = face_frame((0, 0, 0), DIRECTION_TUPLES.index((0, 0, -1)))
+    folded = np.array([-np.pi, np.pi / 2, np.pi / 2, np.pi / 2, np.pi / 2])
+    root = stand @ fk(folded)  # the swing foot's frame before the swap
+    q = reroot(folded, stand, root)
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(100):
+        qd = rng.normal(0.0, 0.01, 5)
+        swapped = ArmState(root, q + rng.normal(0.0, 1e-9, 5), qd).swapped(stand)
+        assert abs(abs(swapped.q[0]) - np.pi) < 1e-6  # at the stop, on one side or the other
+        worst = max(worst, float(np.abs(swapped.qd).max()))
+    assert 0.0 < worst < 0.1
+
 def test_a_carry_rebased_on_a_measured_root_keeps_foot_b_on_its_world_path() -> None:
     """A root a few micrometres and microradians off its face: the planned lattice poses are off
     the 5-DOF arm's reachable set there (exact IK finds nothing: the positive control), the

@@ -182,3 +182,21 @@ def swept_samples(q0: np.ndarray, q1: np.ndarray, reach: np.ndarray, step: float
     q0, q1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
     travel = float(np.abs(q1 - q0) @ np.asarray(reach, dtype=float))
     return np.linspace(q0, q1, max(2, int(np.ceil(travel / step)) + 1))
+
+
+def cell_ranges(lo: np.ndarray, hi: np.ndarray, pad: float, edge: float) -> tuple[np.ndarray, np.ndarray]:
+    """Integer cell bounds ``(lo, hi)`` of the lattice cubes (edge ``edge``, centred at
+    ``cell * edge``) that meet the axis-aligned boxes ``[lo - pad, hi + pad]``."""
+    return np.ceil((lo - pad) / edge - 0.5).astype(int), np.floor((hi + pad) / edge + 0.5).astype(int)
+
+
+def cell_pairs(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All ``(item index, cell)`` with the cell inside item's integer bounds ``lo..hi`` (``(N, 3)``)."""
+    span = int((hi - lo).max(initial=-1)) + 1
+    if span <= 0:
+        return np.zeros(0, dtype=int), np.zeros((0, 3), dtype=int)
+    off = np.stack(np.meshgrid(*[np.arange(span)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    cells = lo[:, None, :] + off[None]  # (N, span^3, 3)
+    inside = (cells <= hi[:, None, :]).all(-1)
+    item, k = np.nonzero(inside)
+    return item, cells[item, k]

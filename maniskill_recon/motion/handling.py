@@ -262,11 +262,12 @@ def dense_line(
     corners: np.ndarray = LOAD_CORNERS,
     guide: np.ndarray | None = None,
     roll_stops: bool = False,
+    step_m: float = SWEEP_STEP_M,
 ) -> np.ndarray:
     """The Cartesian line ``T0 -> T1`` (from IK branch ``q0``, on the branches of the ``guide``
     line when given: a handling path's own coarse line, which its executed line follows too),
     sampled until no point of the arm or of the box with ``corners`` at foot_b (a load by
-    default) moves more than :data:`SWEEP_STEP_M` between two samples (:func:`max_point_step`).
+    default) moves more than ``step_m`` between two samples (:func:`max_point_step`).
     Raises ``ValueError`` where IK fails on the line, and where no sampling up to
     :data:`MAX_LINE_SAMPLES` meets the step: the IK branch jumps on the way (a joint limit or a
     singularity), so the line is no continuous motion of the arm."""
@@ -274,11 +275,11 @@ def dense_line(
     while True:
         line = cartesian_line(T0, T1, n, q0, guide, roll_stops)
         step = max_point_step(line, corners)
-        if step <= SWEEP_STEP_M:
+        if step <= step_m:
             return line
         if n >= MAX_LINE_SAMPLES:
             raise ValueError(f"the line leaves its IK branch ({step * 1e3:.0f} mm jump at {n} samples)")
-        n = min(MAX_LINE_SAMPLES, int(np.ceil((n - 1) * 1.2 * step / SWEEP_STEP_M)) + 1)
+        n = min(MAX_LINE_SAMPLES, int(np.ceil((n - 1) * 1.2 * step / step_m)) + 1)
 
 
 def swing_samples(path: HandlingPath) -> np.ndarray:

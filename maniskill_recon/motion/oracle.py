@@ -24,7 +24,7 @@ rounding (1e-15 m), far below any threshold's resolution.
 from __future__ import annotations
 
 import heapq
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,7 +35,13 @@ from maniskill_recon.kinematics.constants import ARM_LENGTH_M
 from maniskill_recon.model import Configuration, Move
 from maniskill_recon.model.lattice import Cell
 from maniskill_recon.model.orientation import ROTATION_FACES
-from maniskill_recon.motion.collision import box_box_distance, box_box_gap, segment_box_distance
+from maniskill_recon.motion.collision import (
+    box_box_distance,
+    box_box_gap,
+    cell_pairs,
+    cell_ranges,
+    segment_box_distance,
+)
 from maniskill_recon.motion.handling import (
     DOCK_PENETRATION_M,
     HandlingSetup,
@@ -50,39 +56,20 @@ from maniskill_recon.motion.handling import (
 )
 from maniskill_recon.motion.self_collision import self_collides
 from maniskill_recon.motion.surface_map import (
+    CANONICAL_BASE,
     COLLISION_MARGIN_M,
     PLANNING_CLEARANCE_M,
     _inverse,
+    canonical_cells,
     chain_collides,
     chain_segments,
-    face_frame,
     face_frames,
 )
 from maniskill_recon.motion.trajectory import HandlingPath
 
-#: The canonical base: foot_a on the +z face of cell (0, 0, 0), roll 0.
-CANONICAL_BASE = face_frame((0, 0, 0), 4)
 _HALF = L / 2
 #: Relative poses are keyed on a grid of half a cell (face centres lie on it; rotations are 0/+-1).
 _KEY_SCALE = 2.0 / L
-
-
-def _cell_ranges(lo: np.ndarray, hi: np.ndarray, pad: float) -> tuple[np.ndarray, np.ndarray]:
-    """Integer cell bounds ``(lo, hi)`` of the cubes (edge L, centred at ``cell * L``) that meet
-    the axis-aligned boxes ``[lo - pad, hi + pad]``."""
-    return np.ceil((lo - pad) / L - 0.5).astype(int), np.floor((hi + pad) / L + 0.5).astype(int)
-
-
-def _pairs(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All ``(item index, cell)`` with the cell inside item's integer bounds ``lo..hi`` (``(N, 3)``)."""
-    span = int((hi - lo).max(initial=-1)) + 1
-    if span <= 0:
-        return np.zeros(0, dtype=int), np.zeros((0, 3), dtype=int)
-    off = np.stack(np.meshgrid(*[np.arange(span)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    cells = lo[:, None, :] + off[None]  # (N, span^3, 3)
-    inside = (cells <= hi[:, None, :]).all(-1)
-    item, k = np.nonzero(inside)
-    return item, cells[item, k]
 
 
 def _codes(cells: np.ndarray) -> np.ndarray:
@@ -91,50 +78,70 @@ def _codes(cells: np.ndarray) -> np.ndarray:
     return (c[:, 0] << 20) | (c[:, 1] << 10) | c[:, 2]
 
 
-def _hit_cells(cells: np.ndarray, sample: np.ndarray, test, stride: int = 4) -> set[Cell]:
-    """The cells of the ``(pair -> cell)`` array ``cells`` for which ``test(pair indices)`` holds
-    at some pair. Two passes with the same answer as one: every ``stride``-th posture first (most
-    cells a path hits, it hits at many postures), then the other pairs of the cells not hit yet."""
-    codes = _codes(cells)
-    first = np.nonzero(sample % stride == 0)[0]
-    hit = first[test(first)]
-    done = np.unique(codes[hit])
-    rest = np.nonzero((sample % stride != 0) & ~np.isin(codes, done))[0]
-    hit = np.concatenate([hit, rest[test(rest)]]) if len(rest) else hit
-    return {tuple(int(v) for v in x) for x in np.unique(cells[hit], axis=0)}
+class _Sweep:
+    """The cube tests of one swept model (the chain, or the carried box) along a path: ``cells``
+    (one row per (item, cell) pair whose bounding boxes meet), the posture of each pair
+    (``sample``) and ``test(pair indices) -> hit``. Cells are tested only when asked about
+    (:meth:`hits`) and each answer is kept: a check asks about the structure's few cells near the
+    path, not about every cell the path sweeps."""
+
+    def __init__(
+        self, cells: np.ndarray, sample: np.ndarray, test: Callable[[np.ndarray], np.ndarray]
+    ) -> None:
+        self.cells, self.sample, self.test = cells, sample, test
+        self.codes = _codes(cells)
+        self.asked: set[int] = set()
+        self.hit: set[int] = set()
+
+    def hits(self, codes: np.ndarray, stride: int = 4) -> set[int]:
+        """The cell codes among ``codes`` whose cube the model hits at some posture. Two passes
+        with the same answer as one: every ``stride``-th posture first (a cell a path hits, it
+        hits at many postures), then the other pairs of the cells not hit yet."""
+        pending = [c for c in codes.tolist() if c not in self.asked]
+        if pending:
+            self.asked.update(pending)
+            sel = np.nonzero(np.isin(self.codes, pending))[0]
+            if len(sel):
+                first = sel[self.sample[sel] % stride == 0]
+                hit = first[self.test(first)]
+                done = np.unique(self.codes[hit])
+                rest = sel[(self.sample[sel] % stride != 0) & ~np.isin(self.codes[sel], done)]
+                if len(rest):
+                    hit = np.concatenate([hit, rest[self.test(rest)]])
+                self.hit.update(self.codes[hit].tolist())
+        return self.hit.intersection(codes.tolist())
+
+    def blocked(self) -> set[Cell]:
+        """Every cell whose cube the model hits."""
+        hit = self.hits(np.unique(self.codes))
+        return {
+            tuple(int(v) for v in c) for c in np.unique(self.cells[np.isin(self.codes, list(hit))], axis=0)
+        }
 
 
-def chain_blocked_cells(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M) -> set[Cell]:
-    """Cells whose cube the arm's checked segments come closer to than ``margin`` at some posture
-    ``q`` (``(N, 5)``, rooted at ``P``): :func:`~maniskill_recon.motion.chain_collides`, per cube."""
+def chain_sweep(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M) -> _Sweep:
+    """The arm's checked segments at postures ``q`` (``(N, 5)``, rooted at ``P``) against each
+    cube: a hit closer than ``margin`` (:func:`~maniskill_recon.motion.chain_collides`, per cube)."""
     a, b = chain_segments(np.atleast_2d(q))
     per = a.shape[-2]
     R, t = P[:3, :3], P[:3, 3]
     a, b = (a @ R.T + t).reshape(-1, 3), (b @ R.T + t).reshape(-1, 3)
-    lo, hi = _cell_ranges(np.minimum(a, b), np.maximum(a, b), margin)
-    item, cells = _pairs(lo, hi)
-    if len(item) == 0:
-        return set()
+    item, cells = cell_pairs(*cell_ranges(np.minimum(a, b), np.maximum(a, b), margin, L))
     c = cells * L
 
     def test(k: np.ndarray) -> np.ndarray:
         return segment_box_distance(a[item[k]] - c[k], b[item[k]] - c[k], _HALF) < margin
 
-    return _hit_cells(cells, item // per, test)
+    return _Sweep(cells, item // per, test)
 
 
-def box_blocked_cells(M: np.ndarray, clearance: float, window: np.ndarray) -> set[Cell]:
-    """Cells whose cube the carried module at poses ``M`` (``(N, 4, 4)``) comes closer to than
-    ``clearance`` (outside ``window``) or penetrates deeper than :data:`DOCK_PENETRATION_M`
-    (inside it): :func:`~maniskill_recon.motion.handling._carried_clear`, per cube."""
-    if len(M) == 0:
-        return set()
+def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
+    """The carried module at poses ``M`` (``(N, 4, 4)``) against each cube: a hit closer than
+    ``clearance`` (outside ``window``) or deeper than :data:`DOCK_PENETRATION_M` (inside it)
+    (:func:`~maniskill_recon.motion.handling._carried_clear`, per cube)."""
     R, centre = M[:, :3, :3], M[:, :3, 3]
     ext = np.abs(R).sum(axis=2) * _HALF  # half extents of each pose's bounding box
-    lo, hi = _cell_ranges(centre - ext, centre + ext, clearance)
-    item, cells = _pairs(lo, hi)
-    if len(item) == 0:
-        return set()
+    item, cells = cell_pairs(*cell_ranges(centre - ext, centre + ext, clearance, L))
     c = cells * L
 
     def test(k: np.ndarray) -> np.ndarray:
@@ -149,15 +156,16 @@ def box_blocked_cells(M: np.ndarray, clearance: float, window: np.ndarray) -> se
             hit[u[d < clearance]] = True
         return hit
 
-    return _hit_cells(cells, item, test)
+    return _Sweep(cells, item, test)
 
 
-def path_blocked_cells(
+def path_sweeps(
     qs: tuple[np.ndarray, np.ndarray, np.ndarray], in_foot: np.ndarray, P: np.ndarray = CANONICAL_BASE
-) -> frozenset[Cell] | None:
-    """The cells whose cube the handling path ``qs`` (retreat, swing, dock samples) collides with,
-    in :func:`~maniskill_recon.motion.handling._collides`'s model, rooted at ``P``; ``None`` when
-    it collides whatever the structure (the arm with itself or with the module it carries)."""
+) -> tuple[_Sweep, _Sweep] | None:
+    """The handling path ``qs`` (retreat, swing, dock samples) rooted at ``P`` in
+    :func:`~maniskill_recon.motion.handling._collides`'s model, cube by cube: the chain's and the
+    carried module's sweeps; ``None`` when it collides whatever the structure (the arm with itself
+    or with the module it carries)."""
     retreat, swing, dock = qs
     q = np.concatenate(qs)
     if self_collides(q).any():
@@ -167,8 +175,16 @@ def path_blocked_cells(
         return None
     W = P @ M_local
     window = contact_window(W[:, :3, 3], len(retreat), len(swing))
-    blocked = chain_blocked_cells(P, q) | box_blocked_cells(W, PLANNING_CLEARANCE_M, window)
-    return frozenset(blocked)
+    return chain_sweep(P, q), box_sweep(W, PLANNING_CLEARANCE_M, window)
+
+
+def path_blocked_cells(
+    qs: tuple[np.ndarray, np.ndarray, np.ndarray], in_foot: np.ndarray, P: np.ndarray = CANONICAL_BASE
+) -> frozenset[Cell] | None:
+    """Every cell whose cube the handling path ``qs`` collides with (:func:`path_sweeps`);
+    ``None`` when it collides whatever the structure."""
+    sweeps = path_sweeps(qs, in_foot, P)
+    return None if sweeps is None else frozenset(sweeps[0].blocked() | sweeps[1].blocked())
 
 
 @dataclass
@@ -180,7 +196,7 @@ class _Branch:
     swing: np.ndarray
     in_foot: np.ndarray
     source: np.ndarray  # canonical centre of the module at the pick
-    tiers: list[frozenset[Cell] | None] = field(default_factory=list)
+    tiers: list[tuple[_Sweep, _Sweep] | None] = field(default_factory=list)
     _detours: list[_Branch] | None = None
 
     def detours(self) -> list[_Branch]:
@@ -189,13 +205,13 @@ class _Branch:
             self._detours = [_Branch(c, p, sw, self.in_foot, self.source) for c, p, sw in detours(self.path)]
         return self._detours
 
-    def tier(self, k: int) -> frozenset[Cell] | None:
-        """Blocked cells of tier 0 (coarse samples) or 1 (every dense sample); None: never free."""
+    def tier(self, k: int) -> tuple[_Sweep, _Sweep] | None:
+        """The sweeps of tier 0 (coarse samples) or 1 (every dense sample); None: never free."""
         while len(self.tiers) <= k:
             self.tiers.append(self._compute(len(self.tiers)))
         return self.tiers[k]
 
-    def _compute(self, k: int) -> frozenset[Cell] | None:
+    def _compute(self, k: int) -> tuple[_Sweep, _Sweep] | None:
         P, path = CANONICAL_BASE, self.path
         if k == 0:
             qs = (path.retreat, self.swing[:: max(1, len(self.swing) // 40)], path.dock)
@@ -210,13 +226,14 @@ class _Branch:
         # the approach (the retreat line played backwards) happens with the module in place
         if chain_collides(P, approach, self.source[None]).any():
             return None
-        return path_blocked_cells(qs, self.in_foot, P)
+        return path_sweeps(qs, self.in_foot, P)
 
-    def free(self, occupied: frozenset[Cell] | set[Cell]) -> bool:
-        """Whether the path is collision-free among the canonical ``occupied`` cells."""
+    def free(self, occupied: np.ndarray) -> bool:
+        """Whether the path is collision-free among the canonical ``occupied`` cells (their
+        :func:`_codes`)."""
         for k in (0, 1):
-            blocked = self.tier(k)
-            if blocked is None or not blocked.isdisjoint(occupied):
+            sweeps = self.tier(k)
+            if sweeps is None or any(sw.hits(occupied) for sw in sweeps):
                 return False
         return True
 
@@ -297,14 +314,13 @@ class CarryOracle:
         branches = heapq.merge(*blocks)
         others = np.delete(cells, i, axis=0)
         # the structure's other cells in the canonical frame of each base (a lattice isometry)
-        rot = P_bases[:, :3, :3] @ CANONICAL_BASE[:3, :3].T
-        canon = np.rint(np.einsum("bkj,bji->bki", others[None] - b_cells[:, None], rot)).astype(int)
-        occ: dict[int, frozenset[Cell]] = {}
+        canon = canonical_cells(P_bases, b_cells, others)
+        occ: dict[int, np.ndarray] = {}
 
         def candidate(cost: float, n: int, r: int, br: _Branch) -> _Candidate | None:
             b, g = divmod(n, G)
             if b not in occ:
-                occ[b] = frozenset(map(tuple, canon[b].tolist()))
+                occ[b] = np.unique(_codes(canon[b]))
             if not br.free(occ[b]):
                 return None
             p, f = bases[b]

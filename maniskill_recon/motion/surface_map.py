@@ -45,7 +45,7 @@ from maniskill_recon.kinematics.constants import (
 from maniskill_recon.model.lattice import Cell
 from maniskill_recon.model.orientation import DIRECTION_TUPLES, DIRECTION_VECTORS, ROTATION_FACES
 from maniskill_recon.model.spacecraft import Configuration
-from maniskill_recon.motion.collision import point_box_distance, segment_box_distance
+from maniskill_recon.motion.collision import cell_pairs, cell_ranges, point_box_distance, segment_box_distance
 
 L = MODULE_EDGE_M
 A1 = LINK_LENGTHS_M[0]
@@ -94,6 +94,21 @@ def face_frames(cells: np.ndarray, directions: np.ndarray, roll: int | np.ndarra
 def face_frame(cell: Cell, direction: int, roll: int = 0) -> np.ndarray:
     """Foot pose (4x4, world) docked on the face of ``cell`` whose outward normal is ``direction``."""
     return face_frames(np.array([cell]), np.array([direction]), roll)[0]
+
+
+#: The canonical base: foot_a on the +z face of cell (0, 0, 0), roll 0. Every face frame (roll 0)
+#: is a lattice isometry away from it.
+CANONICAL_BASE = face_frame((0, 0, 0), 4)
+#: Relative poses are keyed on a grid of half a cell (face centres lie on it; rotations are 0/+-1).
+KEY_SCALE = 2.0 / L
+
+
+def canonical_cells(frames: np.ndarray, base_cells: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """``(B, M, 3)`` integer ``cells`` (``(M, 3)``) seen from each base face (``frames``, roll 0,
+    ``(B, 4, 4)``, on the modules at ``base_cells``): the lattice isometry that maps the base onto
+    :data:`CANONICAL_BASE` applied to them."""
+    rot = frames[:, :3, :3] @ CANONICAL_BASE[:3, :3].T
+    return np.rint(np.einsum("bkj,bji->bki", cells[None] - base_cells[:, None], rot)).astype(int)
 
 
 def _inverse(T: np.ndarray) -> np.ndarray:
@@ -174,6 +189,26 @@ def chain_clearance(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) ->
     return best.reshape(shape)
 
 
+def chain_hit_cells(
+    P_a: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M
+) -> list[frozenset[Cell]]:
+    """Per posture of ``q`` (``(N, 5)``, rooted at ``P_a``): the lattice cells whose cube its
+    checked segments come closer to than ``margin``, i.e. the cubes :func:`chain_collides` would
+    report it colliding with (the same exact segment-box distances, cube by cube)."""
+    a, b = chain_segments(np.atleast_2d(q))
+    n, per = a.shape[:2]
+    R, t = P_a[:3, :3], P_a[:3, 3]
+    a, b = (a @ R.T + t).reshape(-1, 3), (b @ R.T + t).reshape(-1, 3)
+    item, cells = cell_pairs(*cell_ranges(np.minimum(a, b), np.maximum(a, b), margin, L))
+    out: list[set[Cell]] = [set() for _ in range(n)]
+    if len(item):
+        c = cells * L
+        hit = segment_box_distance(a[item] - c, b[item] - c, L / 2) < margin
+        for k, cell in zip((item[hit] // per).tolist(), cells[hit].tolist(), strict=True):
+            out[k].add(tuple(cell))
+    return [frozenset(x) for x in out]
+
+
 def chain_collides(
     P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray, margin: float = COLLISION_MARGIN_M
 ) -> np.ndarray:
@@ -250,6 +285,40 @@ def max_step_manhattan() -> int:
     return int(np.abs(cells[valid.any(axis=1)]).sum(axis=1).max())
 
 
+#: Per relative pose of two faces (keyed on the half-cell grid): the step's (roll, IK branch)
+#: slots with a solution, in order, each with its joints and the canonical cells its chain hits.
+_STEPS: dict[bytes, tuple[tuple[int, np.ndarray, frozenset[Cell]], ...]] = {}
+
+
+def _steps_between(T: np.ndarray) -> list[tuple[tuple[int, np.ndarray, frozenset[Cell]], ...]]:
+    """For each relative pose ``T`` (``(K, 4, 4)``, roll 0) of foot_b's face in foot_a's: the
+    step's slots ``(roll * 4 + branch, q, blocked cells)``. A step's IK and the cubes its chain
+    hits depend on the relative pose only (in the canonical frame, where foot_a stands on
+    :data:`CANONICAL_BASE`), so each is computed once and memoised (:data:`_STEPS`); a map is then
+    one set test per pair: the lattice's few hundred relative poses in reach recur in every
+    structure. The 4 rolls of foot_b are ``T`` turned about its normal; the links' positions
+    depend on q1..q4 only, so each distinct arm shape is tested once."""
+    keys = [k.tobytes() for k in np.rint(T[:, :3, :] * KEY_SCALE).astype(np.int8)]
+    missing = list({k: n for n, k in enumerate(keys) if k not in _STEPS}.items())
+    if missing:
+        idx = np.array([n for _, n in missing])
+        rolls = face_frames(np.zeros((4, 3), dtype=int), np.full(4, 4), np.arange(4))
+        turn = _inverse(CANONICAL_BASE)[None] @ rolls  # (4, 4, 4): roll r about the face normal
+        Tr = T[idx, None] @ turn[None]  # (M, 4 rolls, 4, 4)
+        sols, valid = ik_batch(Tr.reshape(-1, 4, 4))
+        sols, valid = sols.reshape(len(idx), 16, 5), valid.reshape(len(idx), 16)  # 4 rolls x 4 branches
+        k, slot = np.nonzero(valid)
+        shape_key = np.column_stack([k, np.round(sols[k, slot, :4], 9)])
+        _, first, inverse = np.unique(shape_key, axis=0, return_index=True, return_inverse=True)
+        hits = chain_hit_cells(CANONICAL_BASE, sols[k[first], slot[first]])
+        per: list[list[tuple[int, np.ndarray, frozenset[Cell]]]] = [[] for _ in idx]
+        for kk, ss, u in zip(k.tolist(), slot.tolist(), inverse.reshape(-1).tolist(), strict=True):
+            per[kk].append((ss, sols[kk, ss].copy(), hits[u]))
+        for (key, _), options in zip(missing, per, strict=True):
+            _STEPS[key] = tuple(options)
+    return [_STEPS[k] for k in keys]
+
+
 @dataclass(frozen=True)
 class SurfaceMap:
     """Free faces of a configuration and the arm steps between them (see the module docstring).
@@ -283,29 +352,27 @@ class SurfaceMap:
 
     @staticmethod
     def _add_edges(graph: nx.Graph, nodes: list[int], cube_centres: np.ndarray) -> None:
-        """Batched IK + collision test of every pair of free faces within arm reach."""
+        """Every pair of free faces within arm reach, with the steps of :func:`_steps_between`:
+        the first (roll, IK branch) whose chain is clear of every cube."""
         cells = np.array([graph.nodes[v]["cell"] for v in nodes])
         dirs = np.array([graph.nodes[v]["direction"] for v in nodes])
-        frames = np.stack([face_frames(cells, dirs, r) for r in range(4)], axis=1)  # (N, 4 rolls, 4, 4)
-        centres = frames[:, 0, :3, 3]
+        frames = face_frames(cells, dirs)  # (N, 4, 4), roll 0
         i, j = np.triu_indices(len(nodes), k=1)
-        near = np.linalg.norm(centres[i] - centres[j], axis=1) <= ARM_LENGTH_M + 1e-9
+        near = np.linalg.norm(frames[i, :3, 3] - frames[j, :3, 3], axis=1) <= ARM_LENGTH_M + 1e-9
         i, j = i[near], j[near]
-        inv_a = _inverse(frames[i, 0])  # (K, 4, 4)
-        T = inv_a[:, None] @ frames[j]  # (K, 4 rolls, 4, 4)
-        sols, valid = ik_batch(T.reshape(-1, 4, 4))
-        sols, valid = sols.reshape(len(i), 16, 5), valid.reshape(len(i), 16)  # 4 rolls x 4 branches
-        k, slot = np.nonzero(valid)
-        # The links' positions depend on (pair, q1..q4) only; the 4 rolls differ in q5 alone, so
-        # each distinct arm shape is collision-tested once.
-        shape_key = np.column_stack([k, np.round(sols[k, slot, :4], 9)])
-        _, first, inverse = np.unique(shape_key, axis=0, return_index=True, return_inverse=True)
-        hit = chain_collides(frames[i[k[first]], 0], sols[k[first], slot[first]], cube_centres)
-        clear = np.zeros_like(valid)
-        clear[k, slot] = ~hit[inverse.reshape(-1)]
-        for kk in np.nonzero(clear.any(axis=1))[0]:
-            first = int(np.argmax(clear[kk]))
-            graph.add_edge(nodes[i[kk]], nodes[j[kk]], weight=1, q=sols[kk, first].copy(), roll=first // 4)
+        if len(i) == 0:
+            return
+        T = _inverse(frames[i]) @ frames[j]  # (K, 4, 4): face j seen from face i
+        steps = _steps_between(T)
+        occupied = np.rint(cube_centres / L).astype(int)
+        sources = np.unique(i)
+        canon = canonical_cells(frames[sources], cells[sources], occupied)
+        occ = {int(s): frozenset(map(tuple, c.tolist())) for s, c in zip(sources, canon, strict=True)}
+        for ii, jj, options in zip(i.tolist(), j.tolist(), steps, strict=True):
+            for slot, q, blocked in options:
+                if blocked.isdisjoint(occ[ii]):
+                    graph.add_edge(nodes[ii], nodes[jj], weight=1, q=q.copy(), roll=slot // 4)
+                    break
 
     def update(self, config: Configuration, exclude: Iterable[int] = frozenset()) -> SurfaceMap:
         """The map after a grab/release: a full rebuild (see the module docstring for why)."""

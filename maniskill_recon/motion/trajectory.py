@@ -378,6 +378,36 @@ class HandlingPath:
         return retreat.then(swing).then(dock)
 
 
+#: The lines of handling paths between lattice poses (on the half-cell grid, with quarter-turn
+#: rotations), keyed on the poses and the start's joints: a carry's retreat depends on its pick
+#: alone and its dock on its place alone, and the oracle meets each in many (pick, place)
+#: situations. A failure is kept as its message.
+_LINES: dict[bytes, np.ndarray | str] = {}
+_GRID = 2.0 / MODULE_EDGE_M
+_LINES_MAX = 400_000
+
+
+def _lattice_line(T0: np.ndarray, T1: np.ndarray, n: int, q0: np.ndarray) -> np.ndarray:
+    """:func:`cartesian_line`, memoised in :data:`_LINES` when both poses lie on the lattice grid."""
+    A = np.concatenate([T0[:3], T1[:3]]) * _GRID
+    grid = np.rint(A)
+    if np.abs(A - grid).max() > 1e-9:
+        return cartesian_line(T0, T1, n, q0)
+    key = grid.astype(np.int8).tobytes() + (np.round(q0, 9) + 0.0).tobytes() + n.to_bytes(2, "little")
+    got = _LINES.get(key)
+    if got is None:
+        try:
+            got = cartesian_line(T0, T1, n, q0)
+        except ValueError as err:
+            got = str(err)
+        if len(_LINES) >= _LINES_MAX:  # a bound on memory (about 0.5 kB a line)
+            _LINES.clear()
+        _LINES[key] = got
+    if isinstance(got, str):
+        raise ValueError(got)
+    return got.copy()
+
+
 def handling_path(
     T_pick: np.ndarray,
     T_place: np.ndarray,
@@ -407,8 +437,8 @@ def handling_path(
         if len(sols) == 0:
             raise ValueError("handling path unreachable at step 0 (the grasp pose)")
         q_start = sols[0]
-    retreat = cartesian_line(T_pick, P1, n_line, q_start)
+    retreat = _lattice_line(T_pick, P1, n_line, np.asarray(q_start, dtype=float))
     (q2,) = solve_poses([P2], retreat[-1], "handling swing target")
-    dock = cartesian_line(P2, T_place, n_line, q2)
+    dock = _lattice_line(P2, T_place, n_line, q2)
     q_key = np.stack([retreat[0], retreat[-1], dock[0], dock[-1]])
     return HandlingPath((T_pick, P1, P2, T_place), q_key, retreat, dock)

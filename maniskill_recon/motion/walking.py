@@ -35,7 +35,6 @@ from maniskill_recon.motion.collision import swept_samples
 from maniskill_recon.motion.handling import (
     ARM_REACH_M,
     PLATE_CORNERS,
-    SWEEP_STEP_M,
     L,
     _inv,
     dense_line,
@@ -66,6 +65,12 @@ REROOT_TOL_M = 1e-6
 SWING_CLEARANCE_M = 0.03
 #: Margin of foot_b's end (exact sphere-box and segment-box distances) against the cubes.
 FOOT_B_MARGIN_M = PLANNING_CLEARANCE_M
+#: Largest distance a point of the bare arm travels between two checked samples of a walking
+#: swing: one clearance, so every point between two samples is within half a clearance of one and
+#: a swing clear of the margins at its samples stays 5 mm clear between them: room for the walks'
+#: measured tracking error (under 2 mm at foot_b), which at the carries' step of two clearances
+#: could bring a plate into contact between two samples.
+WALK_STEP_M = PLANNING_CLEARANCE_M
 #: foot_b may touch the module it stands on at a swing's end only this close to where it stands
 #: (its plate's tile spheres reach 7 cm into the face there; the lift and landing lines run along
 #: the normal).
@@ -177,7 +182,10 @@ class ArmState:
             qt = self.q + t * self.qd
             return reroot(qt, self.root, self.root @ fk(qt) @ C)
 
-        return ArmState(new_root, q, (at(h) - at(-h)) / (2 * h), self.measured)
+        # a roll joint at its +-pi stop reads on either side of the wrap: the difference wrapped
+        # (a rate of 2 pi / 2h would whip the arm round at the next episode's start)
+        d = at(h) - at(-h)
+        return ArmState(new_root, q, ((d + np.pi) % (2 * np.pi) - np.pi) / (2 * h), self.measured)
 
 
 def lift(q: np.ndarray, height: float = L) -> np.ndarray:
@@ -192,7 +200,14 @@ def lift(q: np.ndarray, height: float = L) -> np.ndarray:
     for k in range(9, 0, -1):
         try:
             # the walks leave a roll joint at its +-pi stop (a re-rooted posture): it may stay there
-            line = dense_line(T, translated(T, height * k / 9 * T[:3, 2]), q, PLATE_CORNERS, roll_stops=True)
+            line = dense_line(
+                T,
+                translated(T, height * k / 9 * T[:3, 2]),
+                q,
+                PLATE_CORNERS,
+                roll_stops=True,
+                step_m=WALK_STEP_M,
+            )
             break
         except ValueError:
             continue
@@ -225,7 +240,7 @@ def make_swing(
         # a quintic at rest at both ends moves each joint monotonically at up to 15/8 of its mean
         # speed: sampled at the straight line's count times 15/8, no point moves more than a
         # sweep step between two samples
-        n = math.ceil(1.875 * (len(swept_samples(a, b, ARM_REACH_M, SWEEP_STEP_M)) - 1)) + 1
+        n = math.ceil(1.875 * (len(swept_samples(a, b, ARM_REACH_M, WALK_STEP_M)) - 1)) + 1
         samples.append(quintic_eval(quintic(a, b, T), np.linspace(0.0, T, max(n, math.ceil(T * 20) + 1)))[0])
     parts.append(("line", down, velocity_time(down) if len(down) > 1 else 0.0))
     samples.append(down)

@@ -67,10 +67,16 @@ def track(
     module_at = u.module_at if u.free_bus else None
     momentum = _Momentum() if u.free_bus else None
     info: dict = {}
+    first: dict[str, Any] | None = None  # the first unexpected contact, to name it in a failure
     for steps, a in enumerate(targets.astype(np.float32), start=1):
         _, _, terminated, _, info = env.step(a)
         track = max(track, float(np.abs(u.agent.robot.get_qpos()[0].numpy() - a[:5]).max()))
-        contacts.add(tally, contacts.step_contacts(u.scene, *context(u), module_at=module_at))
+        hits: list[dict[str, Any]] | None = [] if first is None else None
+        contacts.add(
+            tally, contacts.step_contacts(u.scene, *context(u), module_at=module_at, unexpected=hits)
+        )
+        if hits:
+            first = dict(max(hits, key=lambda h: h["depth_mm"]), step=steps, of_steps=len(targets))
         p = _foot_b_in_foot_a(u)
         deviation = max(deviation, _path_distance(p, planned, steps - 1))
         foot_path, foot = foot_path + float(np.linalg.norm(p - foot)), p
@@ -94,6 +100,7 @@ def track(
         max_path_deviation_mm=deviation * 1e3,
         contacts=tally,
         unexpected_contact_steps=contacts.unexpected_steps(tally),
+        **({} if first is None else {"first_unexpected_contact": first}),
         foot_b_path_m=foot_path,
         joint_travel_rad=float(np.abs(np.diff(targets[:steps, :5], axis=0)).sum()),
         q_end=u.agent.robot.get_qpos()[0].numpy().astype(float),
@@ -157,7 +164,14 @@ def motion_error(res: dict[str, Any]) -> str | None:
     planned path than the planner's clearance."""
     if res["unexpected_contact_steps"] > 0:
         hit = {c: int(t["steps"]) for c, t in res["contacts"].items() if t["steps"]}
-        return "unexpected contact: " + ", ".join(f"contacts.{c} in {n} steps" for c, n in hit.items())
+        out = "unexpected contact: " + ", ".join(f"contacts.{c} in {n} steps" for c, n in hit.items())
+        first = res.get("first_unexpected_contact")
+        if first is not None:
+            out += (
+                f" (first: {' / '.join(first['bodies'])}, {first['depth_mm']:.1f} mm deep, "
+                f"step {first['step']} of {first['of_steps']}, at {np.round(first['point'], 3).tolist()} m)"
+            )
+        return out
     if res["max_path_deviation_mm"] > PATH_TOL_MM:
         return (
             f"tracking: foot_b left its planned path by {res['max_path_deviation_mm']:.1f} mm "
@@ -389,7 +403,8 @@ def swing_runner(
         )
         why = motion_error(res)
         if why is not None:
-            raise WalkError(why)
+            a, b, r = (np.round(T[:3, 3], 3).tolist() for T in (start, target, root))
+            raise WalkError(f"{why}; foot_b's swing {a} -> {b} m, foot_a at {r} m")
         if not bool(info["success"][0]):
             raise WalkError(
                 f"foot_b ended {res['foot_pos_error_m'] * 1e3:.2f} mm, "

@@ -11,6 +11,7 @@ steps, and the failures' reasons.
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -66,8 +67,11 @@ def run_robustness_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
             )
         )
         print(rows[-1], flush=True)
+    if not rows:
+        print("recon bench robustness: no task got an executable plan (raise --time-limit?)", file=sys.stderr)
+        return 1
     if args.quick:
-        return 0 if rows and rows[0]["successes"] == rows[0]["runs"] else 1
+        return 0 if rows[0]["successes"] == rows[0]["runs"] else 1
     notes = (
         "Every episode (carry and walking swing) starts with Gaussian joint noise of the stated std, "
         "one seed per run; dock errors are measured before the latch to the structure, over every "

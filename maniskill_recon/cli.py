@@ -13,6 +13,10 @@ from collections.abc import Sequence
 from maniskill_recon.model.errors import ReconError
 
 EXIT_OK, EXIT_BAD_PLAN, EXIT_BAD_INPUT = 0, 1, 2
+#: ``recon plan`` refuses larger tasks: ``best`` plans 4,096 modules in about a second, but the
+#: reference re-check of every plan costs O(N) a move (about 25 s at 4,096, hours at 100,000) and the
+#: search planners keep O(N) per search state
+MAX_PLAN_MODULES = 16_384
 
 
 class _Parser(argparse.ArgumentParser):
@@ -71,11 +75,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="which benchmark",
     )
     sb.add_argument("--out-dir", default="leaderboard", help="where the leaderboard files go")
-    sb.add_argument("--planners", default="greedy,astar,beam,best", help="comma-separated planners")
+    sb.add_argument(
+        "--planners",
+        default="greedy,astar,beam,best",
+        help="comma-separated planners (recon bench planning --scale: best,constructive unless given)",
+    )
     sb.add_argument("--time-limit", type=_positive, default=10.0, help="per-task limit in seconds")
     sb.add_argument("--tasks-per-suite", type=int, default=10, help="tasks in each suite")
     sb.add_argument("--quick", action="store_true", help="tiny run (for smoke tests); writes nothing")
     sb.add_argument("--seed", type=int, default=0)
+    sp_ = sb.add_argument_group("planning")
+    sp_.add_argument(
+        "--scale", action="store_true", help="recon bench planning: the 128-4,096 module suites instead"
+    )
+    sp_.add_argument(
+        "--sizes", default="128,256,512,1024,2048,4096", help="recon bench planning --scale: module counts"
+    )
+    sp_.add_argument(
+        "--compare-small",
+        action="store_true",
+        help="recon bench planning --scale: also run best on the 16-64 module suites beside planning.json",
+    )
     sx = sb.add_argument_group("execution")
     sx.add_argument(
         "--exec-tasks", default="default16", help="bundled tasks to plan and execute (comma-separated)"
@@ -115,7 +135,11 @@ def build_parser() -> argparse.ArgumentParser:
     sl.add_argument("--total-steps", type=int, default=50_000, help="env steps of every RL run")
     sl.add_argument("--runs-dir", default="runs/learning", help="training runs (reused and resumed)")
     sl.add_argument("--beam-time", type=_positive, default=5.0, help="policy-guided beam: s per task")
-    sl.add_argument("--ray-address", help="run the training jobs as Ray tasks ('local' starts Ray here)")
+    sl.add_argument(
+        "--ray-address",
+        help="run the training jobs (learning) or the planning runs (planning) as Ray tasks "
+        "('local' starts Ray here)",
+    )
 
     sg = sub.add_parser("generate", help="write a random task (reshape or scramble)")
     sg.add_argument("kind", choices=["random", "scramble"])
@@ -170,6 +194,11 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     from maniskill_recon.report import print_result
 
     task = load_task(args.task)
+    if task.num_modules > MAX_PLAN_MODULES:
+        raise ReconError(
+            f"{args.task}: {task.num_modules} modules is more than recon plan takes ({MAX_PLAN_MODULES}); "
+            "split the reconfiguration into parts"
+        )
     result = plan(task, args.planner, time_limit=args.time_limit, seed=args.seed)
     if result.plan is None:
         why = result.info.get("reason") or "no plan found within the limits"

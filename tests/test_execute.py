@@ -164,6 +164,7 @@ def test_role_swap_rates_at_the_roll_stop_are_the_arm_rates() -> None:
         worst = max(worst, float(np.abs(swapped.qd).max()))
     assert 0.0 < worst < 0.1
 
+
 def test_a_carry_rebased_on_a_measured_root_keeps_foot_b_on_its_world_path() -> None:
     """A root a few micrometres and microradians off its face: the planned lattice poses are off
     the 5-DOF arm's reachable set there (exact IK finds nothing: the positive control), the

@@ -6,7 +6,9 @@ Suites (all seeded, so every planner sees the same tasks):
 
 Per task and planner: solved, moves, LB, proven optimum (when any planner proves one), wall time.
 Results go to a resumable log (``<out>/.planning-runs.jsonl``, keyed by commit, task, planner and time
-limit), so an interrupted run of the same code continues where it stopped.
+limit), so an interrupted run of the same code continues where it stopped. With ``--ray-address`` the
+runs are Ray tasks (:mod:`~maniskill_recon.bench.distributed`); ``--scale`` runs the 128-4,096 module
+suites instead (:mod:`~maniskill_recon.bench.planning_scale`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from maniskill_recon.assets import default_task
+from maniskill_recon.bench.distributed import run_jobs
 from maniskill_recon.bench.provenance import git_commit, provenance, write_tables
 from maniskill_recon.model.checker import check_plan
 from maniskill_recon.model.files import dumps, task_to_dict
@@ -31,6 +34,7 @@ from maniskill_recon.planners import plan
 
 SCRAMBLE_DEPTHS = (2, 4, 6, 8, 10, 12, 14, 16)
 RESHAPE_SIZES = (16, 32, 64)
+DEFAULT_PLANNERS = "greedy,astar,beam,best"
 
 
 def suites(per_suite: int, seed: int) -> dict[str, list[Task]]:
@@ -54,7 +58,34 @@ def _task_hash(task: Task) -> str:
     return hashlib.sha1(dumps(task_to_dict(task)).encode()).hexdigest()[:16]
 
 
+def plan_record(suite: str, task: Task, name: str, time_limit: float, seed: int, commit: str) -> dict:
+    """One planner on one task, re-checked by the reference model (a job: runs here or as a Ray task)."""
+    res = plan(task, name, time_limit=time_limit, seed=seed)
+    ok = res.plan is not None and check_plan(task, res.plan).ok
+    return {
+        "commit": commit,
+        "task_hash": _task_hash(task),
+        "planner": name,
+        "time_limit": float(time_limit),
+        "suite": suite,
+        "task": task.name,
+        "modules": task.num_modules,
+        "lb": task.lower_bound(),
+        "solved": ok,
+        "moves": res.num_moves if ok else None,
+        "optimal": bool(res.optimal and ok),
+        "proven_lb": res.lower_bound,
+        "wall_s": res.wall_s,
+    }
+
+
 def run_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    if getattr(args, "scale", False):
+        from maniskill_recon.bench.planning_scale import SCALE_PLANNERS, run_scale_bench
+
+        if args.planners == DEFAULT_PLANNERS:
+            args.planners = SCALE_PLANNERS
+        return run_scale_bench(args, argv)
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     per_suite = 2 if args.quick else args.tasks_per_suite
     all_suites = suites(per_suite, args.seed)
@@ -69,40 +100,25 @@ def run_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
             r = json.loads(line)
             if r.get("commit") == commit:  # results of other code are never reused
                 done[(r["task_hash"], r["planner"], r["time_limit"])] = r
-    records = []
-    jobs = [(s, t, p) for s, ts in all_suites.items() for t in ts for p in planners]
+    jobs = [
+        (s, t, p, (_task_hash(t), p, float(args.time_limit)))
+        for s, ts in all_suites.items()
+        for t in ts
+        for p in planners
+    ]
+    pending = [(s, t, p, args.time_limit, args.seed, commit) for s, t, p, key in jobs if key not in done]
     log = None if args.quick else open(log_path, "a", encoding="utf-8")  # noqa: SIM115
     try:
-        for suite, task, name in tqdm(jobs, desc="planning bench", unit="run"):
-            key = (_task_hash(task), name, float(args.time_limit))
-            if key in done:
-                rec = done[key]
-            else:
-                res = plan(task, name, time_limit=args.time_limit, seed=args.seed)
-                ok = res.plan is not None and check_plan(task, res.plan).ok
-                rec = {
-                    "commit": commit,
-                    "task_hash": key[0],
-                    "planner": name,
-                    "time_limit": key[2],
-                    "suite": suite,
-                    "task": task.name,
-                    "modules": task.num_modules,
-                    "lb": task.lower_bound(),
-                    "solved": ok,
-                    "moves": res.num_moves if ok else None,
-                    "optimal": bool(res.optimal and ok),
-                    "proven_lb": res.lower_bound,
-                    "wall_s": res.wall_s,
-                }
-                if log is not None:
-                    log.write(json.dumps(rec) + "\n")
-                    log.flush()
-            rec = dict(rec, suite=suite)
-            records.append(rec)
+        results = run_jobs(plan_record, pending, getattr(args, "ray_address", None))
+        for rec in tqdm(results, total=len(pending), desc="planning bench", unit="run"):
+            done[(rec["task_hash"], rec["planner"], rec["time_limit"])] = rec
+            if log is not None:
+                log.write(json.dumps(rec) + "\n")
+                log.flush()
     finally:
         if log is not None:
             log.close()
+    records = [dict(done[key], suite=s) for s, _t, _p, key in jobs]
     rows = summarise(records, planners)
     for r in rows:
         print(

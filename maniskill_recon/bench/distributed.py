@@ -1,0 +1,34 @@
+"""Run benchmark jobs here or as Ray tasks on a cluster (``--ray-address``), with the same results.
+
+Each job is a call of a module-level function on picklable arguments; its result is computed where the
+job runs (wall times included). Results come back in submission order either way, so a suite run on a
+cluster writes the same records as a local run of the same seeds (up to the measured times).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, TypeVar
+
+from maniskill_recon.model.errors import ReconError
+
+R = TypeVar("R")
+
+
+def run_jobs(
+    fn: Callable[..., R], jobs: Sequence[tuple[Any, ...]], ray_address: str | None = None
+) -> Iterator[R]:
+    """Yield ``fn(*job)`` for every job, in order: here, or as Ray tasks (``"local"`` starts Ray here)."""
+    if not ray_address:
+        for job in jobs:
+            yield fn(*job)
+        return
+    try:
+        import ray
+    except ImportError as e:
+        raise ReconError("--ray-address needs Ray: pip install 'maniskill-recon[distributed]'") from e
+    ray.init(address=None if ray_address == "local" else ray_address, ignore_reinit_error=True)
+    remote = ray.remote(num_cpus=1)(fn)  # the planners are single-threaded
+    refs = [remote.remote(*job) for job in jobs]  # all submitted at once: the cluster runs them in parallel
+    for ref in refs:
+        yield ray.get(ref)

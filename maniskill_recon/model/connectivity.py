@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable
+from functools import partial
 from itertools import product
 
 from maniskill_recon.model.lattice import Cell
@@ -51,6 +52,14 @@ def decode(key: int) -> Cell:
     rest, z = divmod(key, _STRIDE)
     x, y = divmod(rest, _STRIDE)
     return (x - _OFFSET, y - _OFFSET, z - _OFFSET)
+
+
+def _find(root: list[int], g: int) -> int:
+    """Union-find root of group ``g`` (path halving)."""
+    while root[g] != g:
+        root[g] = root[root[g]]
+        g = root[g]
+    return g
 
 
 class Connectivity:
@@ -192,11 +201,7 @@ class Connectivity:
         k = len(nbs)
         root = list(range(k))
 
-        def find(g: int) -> int:
-            while root[g] != g:
-                root[g] = root[root[g]]
-                g = root[g]
-            return g
+        find = partial(_find, root)
 
         group = {nb: g for g, nb in enumerate(nbs)}
         parent: dict[int, int] = {}
@@ -247,11 +252,7 @@ class Connectivity:
         nbs = [v + s for s in STEPS if v + s in keys]
         root = list(range(len(nbs)))
 
-        def find(g: int) -> int:
-            while root[g] != g:
-                root[g] = root[root[g]]
-                g = root[g]
-            return g
+        find = partial(_find, root)
 
         group = {nb: g for g, nb in enumerate(nbs)}
         members: list[set[int]] = [{nb} for nb in nbs]

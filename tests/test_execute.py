@@ -359,3 +359,34 @@ def test_an_episode_is_connected_from_where_the_arm_is() -> None:
     assert np.abs(head[-1, 5:]).max() < 1e-9  # and arrives at rest
     again, _ = Perturbation(seed=3, init_noise=0.01).start(plan[0, :5])
     np.testing.assert_array_equal(again, q0)  # deterministic per seed
+
+
+def test_a_perturbed_swing_start_keeps_the_standing_foot_out_of_its_face() -> None:
+    """Joint noise on a walking swing's start would often push foot_b, which stands on a face,
+    into its module (PhysX then shoves it out: a 26 mm jump in default16's move 1, seed 9). The
+    noise is halved until the plate is out; the positive control is the same seeds unchecked."""
+    from maniskill_recon.kinematics import fk
+    from maniskill_recon.motion.handling import PLATE_CORNERS
+    from maniskill_recon.motion.surface_map import face_frame
+    from maniskill_recon.sim.episodes import START_PENETRATION_M, Perturbation
+
+    root = face_frame((0, 0, 0), 4)
+    on = face_frame((2, 0, 0), 4)
+    (q,) = [s for s in ik(np.linalg.inv(root) @ on)][:1]
+    bottom = PLATE_CORNERS[PLATE_CORNERS[:, 2] == 0.0].T
+
+    def depth(qq: np.ndarray) -> float:
+        plate = (root @ fk(qq) @ bottom)[:3].T
+        return float(-((plate - on[:3, 3]) @ on[:3, 2]).min())
+
+    def outside(qq: np.ndarray) -> bool:
+        return depth(qq) <= START_PENETRATION_M
+
+    inside = 0
+    for seed in range(30):
+        free, _ = Perturbation(seed, 0.01).start(q)
+        inside += depth(free) > START_PENETRATION_M
+        checked, _ = Perturbation(seed, 0.01).start(q, outside)
+        assert depth(checked) <= START_PENETRATION_M
+        assert np.abs(checked - q).max() <= np.abs(free - q).max()  # the same noise, scaled down
+    assert inside >= 5  # unchecked, the noise puts the plate into the face

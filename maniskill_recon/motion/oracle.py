@@ -78,18 +78,26 @@ def _codes(cells: np.ndarray) -> np.ndarray:
     return (c[:, 0] << 20) | (c[:, 1] << 10) | c[:, 2]
 
 
+def _decode(codes: np.ndarray) -> np.ndarray:
+    """The cells ``(M, 3)`` of :func:`_codes`."""
+    return np.stack([(codes >> 20) - 512, ((codes >> 10) & 1023) - 512, (codes & 1023) - 512], axis=1)
+
+
 class _Sweep:
-    """The cube tests of one swept model (the chain, or the carried box) along a path: ``cells``
-    (one row per (item, cell) pair whose bounding boxes meet), the posture of each pair
-    (``sample``) and ``test(pair indices) -> hit``. Cells are tested only when asked about
-    (:meth:`hits`) and each answer is kept: a check asks about the structure's few cells near the
-    path, not about every cell the path sweeps."""
+    """The cube tests of one swept model (the chain, or the carried box) along a path: per item (a
+    segment at a posture, or a box pose) the integer bounds ``lo..hi`` of the cells its bounding
+    box meets, the posture it belongs to (``sample``) and ``test(items, cells) -> hit``. Cells are
+    tested only when asked about (:meth:`hits`) and each answer is kept: a check asks about the
+    structure's few cells near the path, not about every cell the path sweeps."""
 
     def __init__(
-        self, cells: np.ndarray, sample: np.ndarray, test: Callable[[np.ndarray], np.ndarray]
+        self,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        sample: np.ndarray,
+        test: Callable[[np.ndarray, np.ndarray], np.ndarray],
     ) -> None:
-        self.cells, self.sample, self.test = cells, sample, test
-        self.codes = _codes(cells)
+        self.lo, self.hi, self.sample, self.test = lo, hi, sample, test
         self.asked: set[int] = set()
         self.hit: set[int] = set()
 
@@ -97,26 +105,27 @@ class _Sweep:
         """The cell codes among ``codes`` whose cube the model hits at some posture. Two passes
         with the same answer as one: every ``stride``-th posture first (a cell a path hits, it
         hits at many postures), then the other pairs of the cells not hit yet."""
-        pending = [c for c in codes.tolist() if c not in self.asked]
-        if pending:
-            self.asked.update(pending)
-            sel = np.nonzero(np.isin(self.codes, pending))[0]
-            if len(sel):
-                first = sel[self.sample[sel] % stride == 0]
-                hit = first[self.test(first)]
-                done = np.unique(self.codes[hit])
-                rest = sel[(self.sample[sel] % stride != 0) & ~np.isin(self.codes[sel], done)]
+        pending = np.array([c for c in codes.tolist() if c not in self.asked], dtype=np.int64)
+        if len(pending):
+            self.asked.update(pending.tolist())
+            cells = _decode(pending)
+            inside = ((self.lo[:, None] <= cells[None]) & (cells[None] <= self.hi[:, None])).all(-1)
+            item, m = np.nonzero(inside)
+            if len(item):
+                first = np.nonzero(self.sample[item] % stride == 0)[0]
+                hit = first[self.test(item[first], cells[m[first]])]
+                done = np.unique(m[hit])
+                rest = np.nonzero((self.sample[item] % stride != 0) & ~np.isin(m, done))[0]
                 if len(rest):
-                    hit = np.concatenate([hit, rest[self.test(rest)]])
-                self.hit.update(self.codes[hit].tolist())
+                    hit = np.concatenate([hit, rest[self.test(item[rest], cells[m[rest]])]])
+                self.hit.update(pending[np.unique(m[hit])].tolist())
         return self.hit.intersection(codes.tolist())
 
     def blocked(self) -> set[Cell]:
         """Every cell whose cube the model hits."""
-        hit = self.hits(np.unique(self.codes))
-        return {
-            tuple(int(v) for v in c) for c in np.unique(self.cells[np.isin(self.codes, list(hit))], axis=0)
-        }
+        _, cells = cell_pairs(self.lo, self.hi)
+        codes = np.unique(_codes(cells))
+        return {tuple(int(v) for v in c) for c in _decode(np.array(sorted(self.hits(codes)), dtype=np.int64))}
 
 
 def chain_sweep(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M) -> _Sweep:
@@ -126,13 +135,13 @@ def chain_sweep(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M
     per = a.shape[-2]
     R, t = P[:3, :3], P[:3, 3]
     a, b = (a @ R.T + t).reshape(-1, 3), (b @ R.T + t).reshape(-1, 3)
-    item, cells = cell_pairs(*cell_ranges(np.minimum(a, b), np.maximum(a, b), margin, L))
-    c = cells * L
+    lo, hi = cell_ranges(np.minimum(a, b), np.maximum(a, b), margin, L)
 
-    def test(k: np.ndarray) -> np.ndarray:
-        return segment_box_distance(a[item[k]] - c[k], b[item[k]] - c[k], _HALF) < margin
+    def test(item: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        c = cells * L
+        return segment_box_distance(a[item] - c, b[item] - c, _HALF) < margin
 
-    return _Sweep(cells, item // per, test)
+    return _Sweep(lo, hi, np.arange(len(a)) // per, test)
 
 
 def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
@@ -141,50 +150,73 @@ def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
     (:func:`~maniskill_recon.motion.handling._carried_clear`, per cube)."""
     R, centre = M[:, :3, :3], M[:, :3, 3]
     ext = np.abs(R).sum(axis=2) * _HALF  # half extents of each pose's bounding box
-    item, cells = cell_pairs(*cell_ranges(centre - ext, centre + ext, clearance, L))
-    c = cells * L
+    lo, hi = cell_ranges(centre - ext, centre + ext, clearance, L)
 
-    def test(k: np.ndarray) -> np.ndarray:
-        n = item[k]
-        gap = box_box_gap(R[n], centre[n], _HALF, np.eye(3), c[k], _HALF)
+    def test(n: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        c = cells * L
+        gap = box_box_gap(R[n], centre[n], _HALF, np.eye(3), c, _HALF)
         inside = window[n]
         hit = np.where(inside, gap < -DOCK_PENETRATION_M, gap < 0.0)
         unsure = ~inside & (gap >= 0.0) & (gap < clearance)
         if unsure.any():
             u = np.nonzero(unsure)[0]
-            d = box_box_distance(R[n[u]], centre[n[u]], _HALF, np.eye(3), c[k[u]], _HALF)
+            d = box_box_distance(R[n[u]], centre[n[u]], _HALF, np.eye(3), c[u], _HALF)
             hit[u[d < clearance]] = True
         return hit
 
-    return _Sweep(cells, item, test)
+    return _Sweep(lo, hi, np.arange(len(M)), test)
 
 
-def path_sweeps(
-    qs: tuple[np.ndarray, np.ndarray, np.ndarray], in_foot: np.ndarray, P: np.ndarray = CANONICAL_BASE
-) -> tuple[_Sweep, _Sweep] | None:
-    """The handling path ``qs`` (retreat, swing, dock samples) rooted at ``P`` in
-    :func:`~maniskill_recon.motion.handling._collides`'s model, cube by cube: the chain's and the
-    carried module's sweeps; ``None`` when it collides whatever the structure (the arm with itself
-    or with the module it carries)."""
-    retreat, swing, dock = qs
-    q = np.concatenate(qs)
-    if self_collides(q).any():
-        return None
-    M_local = fk_batch(q) @ in_foot
-    if not _links_clear_of(M_local, q, COLLISION_MARGIN_M):
-        return None
-    W = P @ M_local
-    window = contact_window(W[:, :3, 3], len(retreat), len(swing))
-    return chain_sweep(P, q), box_sweep(W, PLANNING_CLEARANCE_M, window)
+class _PathTest:
+    """One tier of a handling path ``qs`` (retreat, swing, dock samples) rooted at ``P`` in
+    :func:`~maniskill_recon.motion.handling._collides`'s model: the chain's and the carried
+    module's sweeps (tested per cell on demand), and the intrinsic tests (the arm against itself and
+    its load, and on the ``approach`` the arm against the module still in place at ``source``). The
+    intrinsic tests run once, and only when no cell of a structure blocks the path: most candidates
+    fail on a cell, and the answer is the conjunction either way."""
+
+    def __init__(
+        self,
+        qs: tuple[np.ndarray, np.ndarray, np.ndarray],
+        in_foot: np.ndarray,
+        P: np.ndarray = CANONICAL_BASE,
+        approach: np.ndarray | None = None,
+        source: np.ndarray | None = None,
+    ) -> None:
+        retreat, swing, _ = qs
+        self.q, self.P, self.approach, self.source = np.concatenate(qs), P, approach, source
+        self.M_local = fk_batch(self.q) @ in_foot
+        W = P @ self.M_local
+        window = contact_window(W[:, :3, 3], len(retreat), len(swing))
+        self.sweeps = (chain_sweep(P, self.q), box_sweep(W, PLANNING_CLEARANCE_M, window))
+        self._intrinsic: bool | None = None
+
+    def intrinsic(self) -> bool:
+        """Whether the path is free of itself, of its load and (on the approach) of the module."""
+        if self._intrinsic is None:
+            self._intrinsic = not (
+                (self.approach is not None and chain_collides(self.P, self.approach, self.source[None]).any())
+                or self_collides(self.q).any()
+                or not _links_clear_of(self.M_local, self.q, COLLISION_MARGIN_M)
+            )
+        return self._intrinsic
+
+    def free(self, occupied: np.ndarray) -> bool:
+        """Whether the path is collision-free among the ``occupied`` cells (their :func:`_codes`)."""
+        if self._intrinsic is False or any(sw.hits(occupied) for sw in self.sweeps):
+            return False
+        return self.intrinsic()
 
 
 def path_blocked_cells(
     qs: tuple[np.ndarray, np.ndarray, np.ndarray], in_foot: np.ndarray, P: np.ndarray = CANONICAL_BASE
 ) -> frozenset[Cell] | None:
-    """Every cell whose cube the handling path ``qs`` collides with (:func:`path_sweeps`);
-    ``None`` when it collides whatever the structure."""
-    sweeps = path_sweeps(qs, in_foot, P)
-    return None if sweeps is None else frozenset(sweeps[0].blocked() | sweeps[1].blocked())
+    """Every cell whose cube the handling path ``qs`` collides with; ``None`` when it collides
+    whatever the structure (the arm with itself or with the module it carries)."""
+    test = _PathTest(qs, in_foot, P)
+    if not test.intrinsic():
+        return None
+    return frozenset(test.sweeps[0].blocked() | test.sweeps[1].blocked())
 
 
 @dataclass
@@ -196,7 +228,7 @@ class _Branch:
     swing: np.ndarray
     in_foot: np.ndarray
     source: np.ndarray  # canonical centre of the module at the pick
-    tiers: list[tuple[_Sweep, _Sweep] | None] = field(default_factory=list)
+    tiers: list[_PathTest] = field(default_factory=list)
     _detours: list[_Branch] | None = None
 
     def detours(self) -> list[_Branch]:
@@ -205,13 +237,13 @@ class _Branch:
             self._detours = [_Branch(c, p, sw, self.in_foot, self.source) for c, p, sw in detours(self.path)]
         return self._detours
 
-    def tier(self, k: int) -> tuple[_Sweep, _Sweep] | None:
-        """The sweeps of tier 0 (coarse samples) or 1 (every dense sample); None: never free."""
+    def tier(self, k: int) -> _PathTest:
+        """The test of tier 0 (coarse samples) or 1 (every dense sample)."""
         while len(self.tiers) <= k:
             self.tiers.append(self._compute(len(self.tiers)))
         return self.tiers[k]
 
-    def _compute(self, k: int) -> tuple[_Sweep, _Sweep] | None:
+    def _compute(self, k: int) -> _PathTest:
         P, path = CANONICAL_BASE, self.path
         if k == 0:
             qs = (path.retreat, self.swing[:: max(1, len(self.swing) // 40)], path.dock)
@@ -224,18 +256,12 @@ class _Branch:
             )
             approach = qs[0]
         # the approach (the retreat line played backwards) happens with the module in place
-        if chain_collides(P, approach, self.source[None]).any():
-            return None
-        return path_sweeps(qs, self.in_foot, P)
+        return _PathTest(qs, self.in_foot, P, approach, self.source)
 
     def free(self, occupied: np.ndarray) -> bool:
         """Whether the path is collision-free among the canonical ``occupied`` cells (their
         :func:`_codes`)."""
-        for k in (0, 1):
-            sweeps = self.tier(k)
-            if sweeps is None or any(sw.hits(occupied) for sw in sweeps):
-                return False
-        return True
+        return all(self.tier(k).free(occupied) for k in (0, 1))
 
 
 @dataclass(frozen=True)

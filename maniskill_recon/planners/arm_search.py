@@ -35,7 +35,7 @@ exists in it (``info["exhausted"]``), which is a different answer from a time-ou
 The search commits to the order in which it satisfies entries and backs out of a dead end only
 through the queue, which at 6 and more modules is slow (a last module that cannot be docked once
 its neighbours are in place costs thousands of relay checks); so when it neither finds a plan nor
-exhausts the model within half the budget (15% above 6 modules), the greedy repair of a lattice plan
+exhausts the model within half the budget (5% above 6 modules), the greedy repair of a lattice plan
 (:mod:`.arm_aware`, ``arm_greedy``) gets the rest of the budget.
 """
 
@@ -67,9 +67,10 @@ EXACT_MODULES = 6
 LARGE_WEIGHT = 3.0
 #: Share of the budget the A* gets before the greedy repair takes over (see :func:`arm_aware`):
 #: half up to :data:`EXACT_MODULES` modules (where it may prove optimality or impossibility), a
-#: short first try above (the greedy repair finds long plans faster there).
+#: short first try above: the greedy repair finds long plans faster there (at 16 modules the A*
+#: expanded 9-17 states in 18 s and answered no bundled or benchmark task).
 SEARCH_SHARE = 0.5
-LARGE_SEARCH_SHARE = 0.15
+LARGE_SEARCH_SHARE = 0.05
 
 
 def _angle(a: int, b: int) -> float:

@@ -23,7 +23,7 @@ from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch
 from maniskill_recon.kinematics.constants import JOINT_VELOCITY_RAD_S
 from maniskill_recon.model import Configuration, Task
 from maniskill_recon.motion.collision import point_segment_distance
-from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L, pose_matrix
+from maniskill_recon.motion.handling import DOCK_WINDOW_M, PLATE_CORNERS, HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M
 from maniskill_recon.motion.trajectory import _sample_times, quintic, quintic_eval
 from maniskill_recon.motion.walking import ArmState, Run, Swing, WalkError
@@ -193,17 +193,30 @@ class Perturbation:
         self.episodes += 1
         return self.seed * 100_000 + self.episodes
 
-    def start(self, q: np.ndarray) -> tuple[np.ndarray, int]:
-        """The next episode's start joints (``q`` plus the noise, within the limits) and seed."""
+    def start(
+        self, q: np.ndarray, allowed: Callable[[np.ndarray], bool] | None = None
+    ) -> tuple[np.ndarray, int]:
+        """The next episode's start joints (``q`` plus the noise, within the limits) and seed.
+        ``allowed``: whether a start is physically possible; where the noise gives one that is
+        not (a foot that stands on a face pushed into its module), the noise is halved until it
+        is (at most 6 times, then none): PhysX would otherwise start by shoving the plate out."""
         seed = self.next_seed()
+        q = np.asarray(q, dtype=float)
         if self.init_noise == 0.0:
-            return np.asarray(q, dtype=float), seed
+            return q, seed
         lo, hi = np.asarray(JOINT_LIMITS_RAD).T
         noise = np.random.default_rng(seed).normal(0.0, self.init_noise, 5)
-        return np.clip(np.asarray(q, dtype=float) + noise, lo, hi), seed
+        for _ in range(7):
+            start = np.clip(q + noise, lo, hi)
+            if allowed is None or allowed(start):
+                return start, seed
+            noise = noise / 2.0
+        return q, seed
 
 
 _NO_NOISE = Perturbation()
+#: How far a perturbed start may put a foot plate into the face it stands on.
+START_PENETRATION_M = 5e-4
 #: Shortest move from an episode's start state onto its planned trajectory (:func:`connected`).
 CONNECT_MIN_S = 0.25
 
@@ -361,7 +374,13 @@ def swing_runner(
 
     def run(state: ArmState, swing: Swing, target: np.ndarray, dock: bool) -> dict[str, Any]:
         root = state.root
-        q0, seed = perturb.start(state.q)
+        on_face = root @ fk(state.q)  # foot_b stands on this face at the swing's start
+
+        def outside(q: np.ndarray) -> bool:
+            plate = (root @ fk(q) @ PLATE_CORNERS[PLATE_CORNERS[:, 2] == 0.0].T)[:3].T
+            return bool(((plate - on_face[:3, 3]) @ on_face[:3, 2] >= -START_PENETRATION_M).all())
+
+        q0, seed = perturb.start(state.q, outside)
         env = make_env(
             WALK_ENV_ID,
             frames,

@@ -182,6 +182,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the structure world-fixed (default) or one free-floating rigid body that the arm's "
         "motion pushes and turns (needs --walking physical)",
     )
+    spg = sub.add_parser(
+        "page", help="write the results page (every leaderboard table, figure and video) as one HTML file"
+    )
+    spg.add_argument("--leaderboard-dir", default="leaderboard", help="where the leaderboard JSON files are")
+    spg.add_argument("--out", help="the page (default: LEADERBOARD_DIR/index.html; written atomically)")
     return p
 
 
@@ -347,6 +352,18 @@ def _cmd_execute(args: argparse.Namespace) -> int:
     return EXIT_OK if result["success"] else EXIT_BAD_PLAN
 
 
+def _cmd_page(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from maniskill_recon.bench.results_page import find_figures, write_results_page
+
+    path, tables = write_results_page(args.leaderboard_dir, args.out)
+    rows = sum(len(t.rows) for t in tables)
+    figures = len(find_figures(Path(args.leaderboard_dir)))
+    print(f"{len(tables)} tables ({rows} rows), {figures} figures -> {path}", file=sys.stderr)
+    return EXIT_OK
+
+
 COMMANDS = {
     "plan": _cmd_plan,
     "check": _cmd_check,
@@ -354,6 +371,7 @@ COMMANDS = {
     "bench": _cmd_bench,
     "generate": _cmd_generate,
     "execute": _cmd_execute,
+    "page": _cmd_page,
 }
 
 

@@ -101,13 +101,13 @@ class _Sweep:
         self.asked: set[int] = set()
         self.hit: set[int] = set()
 
-    def hits(self, codes: np.ndarray, stride: int = 4) -> set[int]:
+    def hits(self, codes: frozenset[int], stride: int = 4) -> set[int]:
         """The cell codes among ``codes`` whose cube the model hits at some posture. Two passes
         with the same answer as one: every ``stride``-th posture first (a cell a path hits, it
         hits at many postures), then the other pairs of the cells not hit yet."""
-        pending = np.array([c for c in codes.tolist() if c not in self.asked], dtype=np.int64)
-        if len(pending):
-            self.asked.update(pending.tolist())
+        if not codes <= self.asked:
+            pending = np.array(sorted(codes - self.asked), dtype=np.int64)
+            self.asked.update(codes)
             cells = _decode(pending)
             inside = ((self.lo[:, None] <= cells[None]) & (cells[None] <= self.hi[:, None])).all(-1)
             item, m = np.nonzero(inside)
@@ -119,13 +119,14 @@ class _Sweep:
                 if len(rest):
                     hit = np.concatenate([hit, rest[self.test(item[rest], cells[m[rest]])]])
                 self.hit.update(pending[np.unique(m[hit])].tolist())
-        return self.hit.intersection(codes.tolist())
+        return self.hit & codes
 
     def blocked(self) -> set[Cell]:
         """Every cell whose cube the model hits."""
         _, cells = cell_pairs(self.lo, self.hi)
         codes = np.unique(_codes(cells))
-        return {tuple(int(v) for v in c) for c in _decode(np.array(sorted(self.hits(codes)), dtype=np.int64))}
+        hit = self.hits(frozenset(codes.tolist()))
+        return {tuple(int(v) for v in c) for c in _decode(np.array(sorted(hit), dtype=np.int64))}
 
 
 def chain_sweep(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M) -> _Sweep:
@@ -201,7 +202,7 @@ class _PathTest:
             )
         return self._intrinsic
 
-    def free(self, occupied: np.ndarray) -> bool:
+    def free(self, occupied: frozenset[int]) -> bool:
         """Whether the path is collision-free among the ``occupied`` cells (their :func:`_codes`)."""
         if self._intrinsic is False or any(sw.hits(occupied) for sw in self.sweeps):
             return False
@@ -258,7 +259,7 @@ class _Branch:
         # the approach (the retreat line played backwards) happens with the module in place
         return _PathTest(qs, self.in_foot, P, approach, self.source)
 
-    def free(self, occupied: np.ndarray) -> bool:
+    def free(self, occupied: frozenset[int]) -> bool:
         """Whether the path is collision-free among the canonical ``occupied`` cells (their
         :func:`_codes`)."""
         return all(self.tier(k).free(occupied) for k in (0, 1))
@@ -341,12 +342,12 @@ class CarryOracle:
         others = np.delete(cells, i, axis=0)
         # the structure's other cells in the canonical frame of each base (a lattice isometry)
         canon = canonical_cells(P_bases, b_cells, others)
-        occ: dict[int, np.ndarray] = {}
+        occ: dict[int, frozenset[int]] = {}
 
         def candidate(cost: float, n: int, r: int, br: _Branch) -> _Candidate | None:
             b, g = divmod(n, G)
             if b not in occ:
-                occ[b] = np.unique(_codes(canon[b]))
+                occ[b] = frozenset(_codes(canon[b]).tolist())
             if not br.free(occ[b]):
                 return None
             p, f = bases[b]

@@ -71,7 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     sb = sub.add_parser("bench", help="run benchmark suites and write leaderboard files")
     sb.add_argument(
         "suite",
-        choices=["planning", "throughput", "execution", "learning", "oracle", "arm", "robustness"],
+        choices=[
+            "planning", "throughput", "execution", "learning", "oracle", "arm", "robustness", "kinematics"
+        ],
         help="which benchmark",
     )
     sb.add_argument("--out-dir", default="leaderboard", help="where the leaderboard files go")
@@ -278,6 +280,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from maniskill_recon.bench.oracle import run_oracle_bench
 
         return run_oracle_bench(args, sys.argv)
+    if args.suite == "kinematics":
+        from maniskill_recon.kinematics.bench_ik import run_kinematics_bench
+
+        return run_kinematics_bench(args, sys.argv)
     if args.suite == "execution":
         from maniskill_recon.bench.execution import run_execution_bench
 

@@ -1,19 +1,21 @@
 """Benchmark: closed-form walker5 IK vs SAPIEN's numerical (CLIK) IK.
 
-Run with ``python -m maniskill_recon.kinematics.bench_ik [--n 10000] [--n-sapien 500] [--seed 0]``.
+Run with ``recon bench kinematics [--out-dir leaderboard]`` (10,000 poses, 500 for SAPIEN), or
+``python -m maniskill_recon.kinematics.bench_ik [--n 10000] [--n-sapien 500] [--seed 0] [--out-dir D]``.
 
 Poses are ``fk(q)`` for joint vectors drawn uniformly within the joint limits, so every pose is
 reachable. Errors are measured with our own double-precision ``fk``: position error in metres and
 rotation error as the angle of ``R_ik^T R_target``. SAPIEN's ``Pose`` is float32, which bounds
-what its IK can achieve (~1e-7). Prints a table only; writes no files.
+what its IK can achieve (~1e-7). Prints the table; with an output folder also writes it there.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -105,17 +107,29 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out-dir", help="also write kinematics.{md,csv,json} with provenance here")
     args = parser.parse_args(argv)
+    rest = sys.argv[1:] if argv is None else list(argv)
+    run(
+        args.n,
+        args.n_sapien,
+        args.seed,
+        args.out_dir,
+        ["python", "-m", "maniskill_recon.kinematics.bench_ik", *rest],
+    )
 
-    rng = np.random.default_rng(args.seed)
+
+def run(n: int, n_sapien: int, seed: int, out_dir: str | None, command: Sequence[str]) -> None:
+    """Benchmark the closed form against SAPIEN's CLIK on ``n`` random reachable poses; print the table
+    and, with ``out_dir``, write ``kinematics.{md,csv,json}`` whose provenance names ``command``."""
+    rng = np.random.default_rng(seed)
     lo, hi = np.array(JOINT_LIMITS_RAD).T
-    q = rng.uniform(lo, hi, size=(args.n, 5))
+    q = rng.uniform(lo, hi, size=(n, 5))
     T = fk_batch(q)
 
     cf = bench_closed_form(T)
-    k = min(args.n_sapien, args.n)
-    sp = bench_sapien(T[:k], q[:k], args.seed)
+    k = min(n_sapien, n)
+    sp = bench_sapien(T[:k], q[:k], seed)
 
-    print(f"walker5 IK benchmark: {args.n} random reachable poses (SAPIEN CLIK on first {k})")
+    print(f"walker5 IK benchmark: {n} random reachable poses (SAPIEN CLIK on first {k})")
     rows = [
         ("closed form, single", cf, cf["single_s"]),
         ("closed form, batched", cf, 1.0 / cf["batch_pose_s"]),
@@ -145,13 +159,19 @@ def main(argv: list[str] | None = None) -> None:
             f" x{r['pos_err'] / max(cf['pos_err'], 1e-300):.1e} (median {r['pos_err_med']:.1e} m)"
         )
 
-    if args.out_dir:
-        write_leaderboard(args.out_dir, rows, cf, sp, argv)
+    if out_dir:
+        write_leaderboard(out_dir, rows, cf, sp, command)
 
 
-def write_leaderboard(out_dir: str, rows: list, cf: dict, sp: dict, argv: list[str] | None) -> None:
-    import sys
+def run_kinematics_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """``recon bench kinematics``: 10,000 poses (500 for SAPIEN), or 500 (50) with ``--quick``, which
+    writes nothing."""
+    n, n_sapien = (500, 50) if args.quick else (10_000, 500)
+    run(n, n_sapien, args.seed, None if args.quick else args.out_dir, argv)
+    return 0
 
+
+def write_leaderboard(out_dir: str, rows: list, cf: dict, sp: dict, command: Sequence[str]) -> None:
     from maniskill_recon.bench.provenance import provenance, write_tables
 
     table = [
@@ -180,13 +200,11 @@ def write_leaderboard(out_dir: str, rows: list, cf: dict, sp: dict, argv: list[s
         )
         + f". Closed form returns {cf['branches']:.2f} solutions per pose on average."
     )
-    rest = sys.argv[1:] if argv is None else argv
-    argv_full = ["python", "-m", "maniskill_recon.kinematics.bench_ik", *rest]
     write_tables(
         out_dir,
         "kinematics",
         "walker5 inverse kinematics",
-        provenance(argv_full),
+        provenance(command),
         list(table[0]),
         table,
         notes,

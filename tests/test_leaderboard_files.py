@@ -21,7 +21,6 @@ TABLES = sorted(p for p in LEADERBOARD.glob("*.json") if p.name not in NOT_TABLE
 KNOWN = {
     ("execution", "rows"): "plan rows lack the execution columns, and carry an 'info' object",
     ("learning", "rows"): "rows carry per-suite keys that are not columns (steps, moves/LB by depth)",
-    ("kinematics", "command"): "made by python -m maniskill_recon.kinematics.bench_ik, not a recon command",
 }
 
 

@@ -73,7 +73,10 @@ COLUMNS = [
 RUNS = (("physical", "fixed"), ("kinematic", "fixed"), ("physical", "free"))
 
 
-def _plan_row(task: Task, name: str, time_limit: float, seed: int) -> tuple[dict[str, Any], Plan | None]:
+def _plan_row(
+    task: Task, name: str, time_limit: float, seed: int
+) -> tuple[dict[str, Any], Plan | None, dict[str, Any]]:
+    """The 'plan' row of one planner, its plan (partial if it stopped early) and the planner's info."""
     res = plan(task, name, time_limit=time_limit, seed=seed)
     p = res.plan if res.plan is not None else res.info.get("partial_plan")
     counts = count_executable(task, p) if p is not None else None
@@ -88,8 +91,7 @@ def _plan_row(task: Task, name: str, time_limit: float, seed: int) -> tuple[dict
         plan_wall_s=res.wall_s,
     )
     info = {k: v for k, v in res.info.items() if k != "partial_plan"}
-    row["info"] = info
-    return row, p
+    return row, p, info
 
 
 def _contact_columns(tally: dict[str, dict[str, float]]) -> dict[str, Any]:
@@ -176,13 +178,13 @@ def _exec_rows(report: dict[str, Any], per_move: bool = True) -> list[dict[str, 
     return rows
 
 
-def _bench_task(args: argparse.Namespace, task: Task) -> tuple[list[dict[str, Any]], dict, dict]:
-    """The rows, execution reports and plans of one task."""
+def _bench_task(args: argparse.Namespace, task: Task) -> tuple[list[dict[str, Any]], dict, dict, dict]:
+    """The rows, execution reports, plans and planners' infos of one task."""
     from maniskill_recon.sim.execute import execute_plan  # lazy: loads SAPIEN
 
-    rows, plans = [], {}
+    rows, plans, infos = [], {}, {}
     for name in PLANNERS:
-        row, p = _plan_row(task, name, args.time_limit, args.seed)
+        row, p, infos[name] = _plan_row(task, name, args.time_limit, args.seed)
         rows.append(row)
         plans[name] = p
         print(
@@ -209,7 +211,7 @@ def _bench_task(args: argparse.Namespace, task: Task) -> tuple[list[dict[str, An
             )
     for row in rows:
         row["task"] = task.name
-    return rows, reports, plans
+    return rows, reports, plans, infos
 
 
 def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
@@ -222,8 +224,9 @@ def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
     rows: list[dict[str, Any]] = []
     reports: dict[str, dict] = {}
     plans: dict[str, dict] = {}
+    infos: dict[str, dict] = {}
     for task in tasks:
-        task_rows, reports[task.name], plans[task.name] = _bench_task(args, task)
+        task_rows, reports[task.name], plans[task.name], infos[task.name] = _bench_task(args, task)
         rows += task_rows
     if args.quick:
         return 0
@@ -250,6 +253,7 @@ def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
     )
     extra = {
         "execution": reports,
+        "planner_info": infos,
         "plans": {
             t: {k: None if v is None else plan_to_dict(v) for k, v in per.items()} for t, per in plans.items()
         },

@@ -76,8 +76,12 @@ def write_tables(
     notes: str = "",
     extra: dict[str, Any] | None = None,
 ) -> list[Path]:
-    """Write ``stem.md``, ``stem.csv`` and ``stem.json`` atomically; return their paths."""
+    """Write ``stem.md``, ``stem.csv`` and ``stem.json`` atomically; return their paths.
+
+    A row without a column gets ``None`` there (an empty cell), so that every JSON row has every column.
+    """
     out = Path(out_dir)
+    rows = [{c: None for c in columns} | r for r in rows]
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
     writer.writeheader()

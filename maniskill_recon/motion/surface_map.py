@@ -250,22 +250,47 @@ _FOOT_B_AXIS = np.array(
 )
 
 
+#: :func:`foot_b_clearance` is exact below this distance (the largest threshold asked of it is a
+#: few centimetres: margins plus the swing clearance)
+FOOT_B_EXACT_M = 0.1
+#: radius about the midpoint of foot_b's checked tube end that holds its plate's tile spheres and the tube
+FOOT_B_REACH_M = float(
+    max(
+        np.linalg.norm(FOOT_TILES[:, :3] - (_FOOT_B_AXIS[0, :3] + _FOOT_B_AXIS[1, :3]) / 2, axis=1).max()
+        + FOOT_TILE_RADIUS_M,
+        np.linalg.norm(_FOOT_B_AXIS[1, :3] - _FOOT_B_AXIS[0, :3]) / 2 + LINK_RADIUS_M,
+    )
+)
+
+
 def foot_b_clearance(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) -> np.ndarray:
     """``(N,)`` smallest surface distance from foot_b's end (its plate as 3 x 3 tile spheres and
     the end of link4's tube, which :func:`chain_collides` leaves out because a docked plate touches
     its module) to a cube, for postures ``q`` (``(N, 5)``) of the arm rooted at ``P_a``: negative
     inside (exact sphere-box and segment-box distances). The caller leaves out the cubes foot_b
-    stands on at the swing's ends."""
+    stands on at the swing's ends. Like :func:`chain_clearance`, exact up to
+    :data:`FOOT_B_EXACT_M`: a posture farther than that from every cube gets ``inf``."""
     cubes = np.asarray(cube_centres, dtype=float).reshape(-1, 3)
     q = np.atleast_2d(q)
+    best = np.full(len(q), np.inf)
     if len(cubes) == 0:
-        return np.full(len(q), np.inf)
+        return best
     F = np.asarray(P_a, dtype=float) @ fk_batch(q)
     tiles = (F @ FOOT_TILES.T)[:, :3].swapaxes(1, 2)  # (N, 9, 3)
     axis = (F @ _FOOT_B_AXIS.T)[:, :3].swapaxes(1, 2)  # (N, 2, 3)
-    d_tiles = point_box_distance(tiles[:, :, None] - cubes, L / 2).min(axis=(1, 2)) - FOOT_TILE_RADIUS_M
-    d_axis = segment_box_distance(axis[:, None, 0] - cubes, axis[:, None, 1] - cubes, L / 2).min(axis=1)
-    return np.minimum(d_tiles, d_axis - LINK_RADIUS_M)
+    # broad phase: the plate and the tube's end lie in a sphere of FOOT_B_REACH_M around the
+    # axis' midpoint; a cube whose centre is farther than that plus its half diagonal plus the
+    # exact range is out of range of both (most pairs: a swing passes near a few cubes)
+    mid = axis.mean(axis=1)
+    gap = mid[:, None] - cubes
+    reach = FOOT_B_REACH_M + math.sqrt(3) * L / 2 + FOOT_B_EXACT_M
+    n, c = np.nonzero(np.einsum("nci,nci->nc", gap, gap) < reach * reach)
+    if len(n):
+        rel = cubes[c][:, None]
+        d_tiles = point_box_distance(tiles[n] - rel, L / 2).min(axis=1) - FOOT_TILE_RADIUS_M
+        d_axis = segment_box_distance(axis[n, 0] - cubes[c], axis[n, 1] - cubes[c], L / 2) - LINK_RADIUS_M
+        np.minimum.at(best, n, np.minimum(d_tiles, d_axis))
+    return best
 
 
 @cache

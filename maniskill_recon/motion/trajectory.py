@@ -179,8 +179,40 @@ def solve_poses(
     sols, valid = ik_batch(P)
     singular = _singular(P)
     prev = np.asarray(q_ref, dtype=float).reshape(5)
-    out = np.empty((len(P), 5))
-    for k in range(len(P)):
+    n = len(P)
+    out = np.empty((n, 5))
+    # Most steps are "plain": the batch's solutions are the candidates, whatever the reference (no
+    # roll joint near its stop). Their choices come from one batched table: against refs[k], or,
+    # chained, the slot nearest each slot of the step before. The others (singular, or a
+    # candidate by a roll stop with roll_stops) are solved one by one as below. Same answers
+    # (same arithmetic per candidate) as solving every step one by one.
+    plain = ~singular
+    if roll_stops:
+        near_stop = np.abs(sols[:, :, list(_ROLLS)]) >= np.pi - _PLAIN_ROLL_MARGIN_RAD  # NaN: False
+        plain &= ~near_stop.any(axis=(1, 2))
+    if refs is not None:
+        d = np.linalg.norm(sols - np.asarray(refs, dtype=float)[:, None, :], axis=-1)
+        ref_choice = np.argmin(np.where(valid, d, np.inf), axis=1).tolist()
+    elif n > 1:
+        d = np.linalg.norm(sols[1:, :, None, :] - sols[:-1, None, :, :], axis=-1)  # (n-1, i at k, j at k-1)
+        chain = np.argmin(np.where(valid[1:, :, None], d, np.inf), axis=1).tolist()
+    has = valid.any(axis=1).tolist()
+    plain_l = plain.tolist()
+    slot: int | None = None  # the slot taken at the step before, when it was plain
+    for k in range(n):
+        if plain_l[k]:
+            if not has[k]:
+                raise ValueError(f"{what} unreachable at step {k}")
+            if refs is not None:
+                slot = ref_choice[k]
+            elif slot is not None:
+                slot = chain[k - 1][slot]
+            else:
+                cand = sols[k][valid[k]]
+                slot = int(np.argmin(np.linalg.norm(cand - prev, axis=1)))
+            prev = out[k] = sols[k, slot]
+            continue
+        slot = None
         ref = prev if refs is None else refs[k]
         cand = ik(P[k], q_ref=ref) if singular[k] else sols[k][valid[k]]
         if len(cand) == 0:
@@ -195,6 +227,9 @@ def solve_poses(
 #: -pi reads as +pi - hair, 2 pi away. Within this of the stop it is the stop itself.
 ROLL_STOP_SLACK_RAD = 1e-6
 _ROLLS = (0, 4)
+#: solve_poses solves a step one by one when a candidate's roll is this near its stop (a wide
+#: margin around the slack: only there can :func:`_at_roll_stops` add a solution)
+_PLAIN_ROLL_MARGIN_RAD = 1e-4
 
 
 def _at_roll_stops(cand: np.ndarray, ref: np.ndarray) -> np.ndarray:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import networkx as nx
@@ -193,7 +194,20 @@ def lift(q: np.ndarray, height: float = L) -> np.ndarray:
     ``q``'s IK branch (``q`` clipped into the joint limits): by ``height``, or where that line
     leaves the reachable set by the largest ninth of it that stays in reach; just ``q`` when even
     a ninth does not (a swing then starts sideways, dragging the plate over its face, which the
-    collision model refuses away from the face)."""
+    collision model refuses away from the face). Read-only: the answers are memoised (a swing's
+    planning asks for the same start's lift once per candidate end)."""
+    q = np.asarray(q, dtype=float)
+    return _lift(q.tobytes(), float(height))
+
+
+@lru_cache(maxsize=1024)
+def _lift(q_bytes: bytes, height: float) -> np.ndarray:
+    out = np.array(_compute_lift(np.frombuffer(q_bytes, dtype=float), height))  # our own copy
+    out.setflags(write=False)
+    return out
+
+
+def _compute_lift(q: np.ndarray, height: float) -> np.ndarray:
     # a measured roll joint may sit a hair beyond +-pi, where the nearest IK branch is the other one
     q = np.clip(q, *np.asarray(JOINT_LIMITS_RAD).T)
     T = fk(q)

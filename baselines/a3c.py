@@ -9,11 +9,14 @@ returns ``R = r_i + gamma R`` bootstrapped from the *target network* theta^- (Al
 policy-gradient (advantage R - V(s_i)), value and entropy-bonus gradients, and applies them to theta
 asynchronously (Hogwild, no lock). theta^- <- theta every ``target_interval`` global env steps.
 
-Options: ``--init`` starts from an IL checkpoint (``baselines/il.py``); ``--gail`` adds the GAIL
-reward ``-log(1 - D(s, a))`` of the IL discriminator; ``--num-workers 0`` runs one worker in the main
-process (synchronous, bit-for-bit deterministic for a seed on CPU; with >= 1 worker processes the
-interleaving of asynchronous updates is not deterministic); ``--ray-address`` runs the workers as Ray
-actors that return gradients to the driver, which owns theta (Ray is optional: ``pip install ray``).
+Options: ``--init`` starts from a BC or GAIL checkpoint (``baselines/il.py``, ``baselines/gail.py``:
+from the latter this is the paper's ``bc+gail+a3c``); ``--gail`` adds the reward ``-log(1 - D(s, a))``
+of a discriminator (``--disc``, e.g. ``gail.py``'s ``discriminator.safetensors``); ``--targets random``
+trains goal-conditioned on random targets (:mod:`maniskill_recon.policies.curriculum`);
+``--num-workers 0`` runs one worker in the main process (synchronous, bit-for-bit deterministic for a
+seed on CPU; with >= 1 worker processes the interleaving of asynchronous updates is not
+deterministic); ``--ray-address`` runs the workers as Ray actors that return gradients to the driver,
+which owns theta (Ray is optional: ``pip install ray``).
 
     python baselines/a3c.py --task example-L4 --scramble-max 2 --init runs/il/policy.safetensors
     tensorboard --logdir runs
@@ -35,6 +38,8 @@ import torch
 import torch.multiprocessing as mp
 import tyro
 
+from maniskill_recon.policies.actor_critic import actor_critic_loss, param_groups
+from maniskill_recon.policies.curriculum import TrainingDistribution, evaluation_source
 from maniskill_recon.policies.network import NetConfig, SequencePolicy
 from maniskill_recon.policies.rollout import (
     EpisodeTracker,
@@ -44,8 +49,6 @@ from maniskill_recon.policies.rollout import (
     load_discriminator,
     load_init,
     load_training_state,
-    make_env,
-    make_source,
     nstep_returns,
     save_training_state,
     seed_everything,
@@ -53,6 +56,7 @@ from maniskill_recon.policies.rollout import (
     write_json,
 )
 from maniskill_recon.policies.run_args import GailRLArgs, tensorboard_writer
+from maniskill_recon.policies.training_record import read_record, stage
 
 
 def available_cpus() -> int:
@@ -114,15 +118,6 @@ class SharedAdam(torch.optim.Adam):
             self.state[p] = {"step": step, "exp_avg": m, "exp_avg_sq": v}
 
 
-def param_groups(model: SequencePolicy, actor_lr: float, critic_lr: float) -> list[dict[str, Any]]:
-    """Table I's two learning rates: the value head at ``critic_lr``, everything else at ``actor_lr``."""
-    critic = {id(p) for p in model.value_head.parameters()}
-    return [
-        {"params": [p for p in model.parameters() if id(p) not in critic], "lr": actor_lr},
-        {"params": list(model.value_head.parameters()), "lr": critic_lr},
-    ]
-
-
 def disc_path(args: Args) -> str:
     if args.disc:
         return args.disc
@@ -142,44 +137,41 @@ class Worker:
         self.args, self.rank = args, rank
         seed = args.seed + 1009 * (rank + 1) + start_step  # a resumed run draws fresh episodes
         torch.manual_seed(seed)
-        source = make_source(args.task, args.scramble_min, args.scramble_max)
-        self.env = make_env(source, args.envs_per_worker, seed, args.max_episode_steps)
-        self.obs, _ = self.env.reset(seed=seed)
+        self.dist = TrainingDistribution(args, args.envs_per_worker, seed, args.max_episode_steps)
         self.local = SequencePolicy(config).train()
         self.gen = torch.Generator().manual_seed(seed)
-        self.tracker = EpisodeTracker(args.envs_per_worker)
+        self.trackers = [EpisodeTracker(args.envs_per_worker) for _ in self.dist.streams]
         self.reward_fn = None
         if args.gail:
             self.reward_fn = gail_reward_fn(load_discriminator(disc_path(args)), args.gail_coef)
 
     def gradients(
-        self, weights: dict[str, torch.Tensor], target: SequencePolicy
+        self, weights: dict[str, torch.Tensor], target: SequencePolicy, progress: float = 1.0
     ) -> tuple[list[torch.Tensor | None], dict[str, Any]]:
-        """Sync theta' <- theta, roll out t_max steps, return d theta' (not applied) and stats."""
+        """Sync theta' <- theta, roll out t_max steps on the next training stream (``progress`` of the
+        budget sets the curriculum's depth), return d theta' (not applied) and stats."""
         a = self.args
         self.local.load_state_dict(weights)
+        k = self.dist.turn % len(self.dist.streams)
+        stream = self.dist.next(progress)
         ro = collect_rollout(
             self.local,
-            self.env,
-            self.obs,
+            stream.env,
+            stream.obs,
             a.t_max,
             a.gamma,
             self.gen,
             value_net=target,
             reward_fn=self.reward_fn,
-            tracker=self.tracker,
+            tracker=self.trackers[k],
         )
-        self.obs = ro.last_obs
+        stream.obs = ro.last_obs
         with torch.no_grad():
             bootstrap = target(ro.last_obs).value  # R = V(s_t; theta^-) for a non-terminal s_t
         returns = nstep_returns(ro.rewards, ro.dones, bootstrap, a.gamma).flatten()
-        out = self.local(ro.obs)
-        logp = SequencePolicy.log_prob(out, ro.actions.flatten())
-        adv = returns - out.value.detach()
-        loss_pi = -(logp * adv).mean()
-        loss_v = 0.5 * (returns - out.value).pow(2).mean()
-        entropy = SequencePolicy.entropy(out).mean()
-        loss = loss_pi + a.value_coef * loss_v - a.entropy_coef * entropy
+        loss, parts = actor_critic_loss(
+            self.local, ro.obs, ro.actions.flatten(), returns, a.value_coef, a.entropy_coef
+        )
         self.local.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.local.parameters(), a.max_grad_norm)
@@ -187,9 +179,7 @@ class Worker:
         stats = {
             "rank": self.rank,
             "steps": a.t_max * a.envs_per_worker,
-            "loss_pi": loss_pi.item(),
-            "loss_v": loss_v.item(),
-            "entropy": entropy.item(),
+            **parts,
             "grad_norm": float(grad_norm),
             "episodes": ro.episodes,
         }
@@ -234,7 +224,7 @@ def worker_process(
     worker = Worker(args, rank, shared.config, start_step)
     opt = SharedAdam(param_groups(shared, args.actor_lr, args.critic_lr), shared_state)
     while counter.value < args.total_steps:
-        grads, stats = worker.gradients(shared.state_dict(), target)
+        grads, stats = worker.gradients(shared.state_dict(), target, counter.value / args.total_steps)
         apply_gradients(shared, opt, grads)
         updates[rank] += 1
         stats["T"] = count_steps(counter, lock, stats["steps"], args.target_interval, shared, target)
@@ -251,11 +241,14 @@ class RayWorker:
         self.target = SequencePolicy(NetConfig(**config)).eval()
 
     def gradients(
-        self, weights: dict[str, torch.Tensor], target_weights: dict[str, torch.Tensor] | None
+        self,
+        weights: dict[str, torch.Tensor],
+        target_weights: dict[str, torch.Tensor] | None,
+        progress: float = 1.0,
     ) -> tuple[list[torch.Tensor | None], dict[str, Any]]:
         if target_weights is not None:
             self.target.load_state_dict(target_weights)
-        return self.worker.gradients(weights, self.target)
+        return self.worker.gradients(weights, self.target, progress)
 
 
 def import_ray() -> Any:
@@ -277,12 +270,16 @@ def main(args: Args) -> dict[str, Any]:
     set_torch_threads(args.torch_threads)
     seed_everything(args.seed)
     run_dir = Path(args.run_dir or Path("runs") / args.exp_name)
-    source = make_source(args.task, args.scramble_min, args.scramble_max)
+    source = evaluation_source(args)
     model = load_init(args.init) if args.init else SequencePolicy(NetConfig(dim=args.dim)).train()
+    base_record = read_record(args.init)
     if args.resume:
         from maniskill_recon.policies.checkpoint import load_checkpoint
 
         model = load_checkpoint(run_dir / "policy.safetensors")[0].train()
+        base_record = read_record(run_dir / "policy.safetensors")[:-1]
+    rates = {"actor_lr": args.actor_lr, "critic_lr": args.critic_lr}
+    details = {"gail_reward": args.gail, "gail_coef": args.gail_coef if args.gail else 0.0}
     model.share_memory()
     opt = SharedAdam(param_groups(model, args.actor_lr, args.critic_lr))
     start_step = load_training_state(run_dir, model, opt) if args.resume else 0
@@ -309,8 +306,13 @@ def main(args: Args) -> dict[str, Any]:
         if writer:
             for k, v in result.items():
                 writer.add_scalar(f"eval/{k}", v, step)
+        record = [*base_record, stage("a3c", args, step, rates, args.init, **details)]
         save_training_state(
-            run_dir, eval_model, opt, step, {"algo": "a3c", "task": args.task, "eval": result}
+            run_dir,
+            eval_model,
+            opt,
+            step,
+            {"algo": "a3c", "task": args.task, "eval": result, "training": record},
         )
         pbar.set_postfix(success=f"{result['success_rate']:.2f}")
         return result
@@ -342,7 +344,7 @@ def main(args: Args) -> dict[str, Any]:
     elif args.num_workers == 0:
         worker = Worker(args, 0, model.config, start_step)
         while counter.value < args.total_steps:
-            grads, stats = worker.gradients(model.state_dict(), target)
+            grads, stats = worker.gradients(model.state_dict(), target, counter.value / args.total_steps)
             apply_gradients(model, opt, grads)
             updates[0] += 1
             stats["T"] = count_steps(counter, lock, stats["steps"], args.target_interval, model, target)
@@ -428,7 +430,7 @@ def run_ray(
     def submit(r: int) -> Any:
         tw = None if sent[r] == target_version else ray.put(target.state_dict())
         sent[r] = target_version
-        return workers[r].gradients.remote(ray.put(model.state_dict()), tw)
+        return workers[r].gradients.remote(ray.put(model.state_dict()), tw, counter.value / args.total_steps)
 
     pending = {submit(r): r for r in range(len(workers))}
     while pending:

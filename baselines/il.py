@@ -27,6 +27,7 @@ import tyro
 
 from maniskill_recon.envs.task_sources import ScrambleSource
 from maniskill_recon.policies.checkpoint import save_checkpoint
+from maniskill_recon.policies.curriculum import TrainingDistribution, evaluation_source
 from maniskill_recon.policies.expert import ExpertDataset
 from maniskill_recon.policies.imitation import collect_pairs, train_bc, train_discriminator
 from maniskill_recon.policies.network import Discriminator, NetConfig, SequencePolicy
@@ -39,15 +40,14 @@ from maniskill_recon.policies.rollout import (
     write_json,
 )
 from maniskill_recon.policies.run_args import RunArgs, tensorboard_writer
+from maniskill_recon.policies.training_record import stage
 
 
 @dataclass
 class Args(RunArgs):
     exp_name: str = "il"
     num_walks: int = 2000
-    """reversed random walks of expert data"""
-    walk_min: int = 1
-    """shortest expert walk (step size f)"""
+    """reversed random walks of expert data (per module count with ``--targets random``)"""
     walk_max: int = 8
     """longest expert walk (step size f)"""
     bc_steps: int = 2000
@@ -76,12 +76,22 @@ def main(args: Args) -> dict[str, Any]:
     run_dir = Path(args.run_dir or Path("runs") / args.exp_name)
     writer = tensorboard_writer(args, run_dir)
     t0 = time.time()
-    source = make_source(args.task, args.scramble_min, args.scramble_max)
-    base = source.base if isinstance(source, ScrambleSource) else source.tasks[0]  # type: ignore[attr-defined]
-    data = ExpertDataset.reversed_walks(base, args.num_walks, args.walk_min, args.walk_max, seed=args.seed)
+    source = evaluation_source(args)
+    if args.targets == "task":
+        base = make_source(args.task, args.scramble_min, args.scramble_max)
+        base = base.base if isinstance(base, ScrambleSource) else base.tasks[0]  # type: ignore[attr-defined]
+        datasets = [
+            ExpertDataset.reversed_walks(base, args.num_walks, args.walk_min, args.walk_max, seed=args.seed)
+        ]
+        disc_env = make_env(source, args.gail_envs, args.seed)
+    else:  # one data set per module count, each over many random targets
+        dist = TrainingDistribution(args, args.gail_envs, args.seed, expert_walks=args.num_walks)
+        datasets = [s.expert for s in dist.streams]  # type: ignore[misc]
+        disc_env = dist.streams[0].env
+    data = datasets[0]
     torch.manual_seed(args.seed)
     policy = SequencePolicy(NetConfig(dim=args.dim))
-    bc = train_bc(policy, data, args.bc_steps, args.bc_batch_size, args.bc_lr, seed=args.seed)
+    bc = train_bc(policy, datasets, args.bc_steps, args.bc_batch_size, args.bc_lr, seed=args.seed)
     if writer:
         for i, s in enumerate(bc):
             writer.add_scalar("bc/loss", s["loss"], i)
@@ -90,11 +100,10 @@ def main(args: Args) -> dict[str, Any]:
 
     torch.manual_seed(args.seed + 1)
     disc = Discriminator(NetConfig(dim=args.dim))
-    env = make_env(source, args.gail_envs, args.seed)
     gen = torch.Generator().manual_seed(args.seed)
     obs, disc_stats = None, []
     for r in range(args.gail_rounds):
-        p_obs, p_act, obs = collect_pairs(policy, env, args.gail_rollout_steps, generator=gen, obs=obs)
+        p_obs, p_act, obs = collect_pairs(policy, disc_env, args.gail_rollout_steps, generator=gen, obs=obs)
         hist = train_discriminator(
             disc, data, p_obs, p_act, args.disc_steps, args.disc_batch_size, args.disc_lr, seed=args.seed + r
         )
@@ -102,12 +111,26 @@ def main(args: Args) -> dict[str, Any]:
         if writer:
             writer.add_scalar("gail/disc_loss", hist[-1]["loss"], r)
             writer.add_scalar("gail/disc_accuracy", hist[-1]["accuracy"], r)
-    extra = {"task": args.task, "seed": args.seed, "bc_eval": bc_eval}
-    save_checkpoint(policy, run_dir / "policy.safetensors", extra={"algo": "il", **extra})
-    save_checkpoint(disc, run_dir / "discriminator.safetensors", extra={"algo": "gail", **extra})
+    record = [
+        stage(
+            "bc",
+            args,
+            args.bc_steps,
+            {"bc_lr": args.bc_lr},
+            expert_pairs=sum(len(d) for d in datasets),
+            steps_unit="optimiser steps",
+        )
+    ]
+    extra = {"task": args.task, "seed": args.seed, "bc_eval": bc_eval, "training": record}
+    save_checkpoint(policy, run_dir / "policy.safetensors", extra={"algo": "bc", **extra})
+    # the discriminator of the fixed BC policy (not adversarial: ``baselines/gail.py`` is the GAIL stage)
+    disc_record = [stage("disc-vs-bc", args, args.gail_rounds * args.disc_steps, {"disc_lr": args.disc_lr})]
+    save_checkpoint(
+        disc, run_dir / "discriminator.safetensors", extra={**extra, "algo": "disc", "training": disc_record}
+    )
     summary = {
         "algo": "il",
-        "expert_pairs": len(data),
+        "expert_pairs": sum(len(d) for d in datasets),
         "bc_final": bc[-1],
         "bc_eval": bc_eval,
         "disc_final": disc_stats[-1] if disc_stats else None,

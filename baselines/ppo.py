@@ -29,6 +29,7 @@ import torch
 import tyro
 
 from maniskill_recon.policies.checkpoint import load_checkpoint
+from maniskill_recon.policies.curriculum import TrainingDistribution, evaluation_source
 from maniskill_recon.policies.expert import take_obs
 from maniskill_recon.policies.network import NetConfig, SequencePolicy
 from maniskill_recon.policies.rollout import (
@@ -40,14 +41,13 @@ from maniskill_recon.policies.rollout import (
     load_discriminator,
     load_init,
     load_training_state,
-    make_env,
-    make_source,
     save_training_state,
     seed_everything,
     set_torch_threads,
     write_json,
 )
 from maniskill_recon.policies.run_args import GailRLArgs, tensorboard_writer
+from maniskill_recon.policies.training_record import read_record, stage
 
 
 @dataclass
@@ -85,9 +85,11 @@ def main(args: Args) -> dict[str, Any]:
     set_torch_threads(args.torch_threads)
     seed_everything(args.seed)
     run_dir = Path(args.run_dir or Path("runs") / args.exp_name)
-    source = make_source(args.task, args.scramble_min, args.scramble_max)
+    source = evaluation_source(args)
+    base_record = read_record(args.init)
     if args.resume:
         agent = load_checkpoint(run_dir / "policy.safetensors")[0].train()
+        base_record = read_record(run_dir / "policy.safetensors")[:-1]
     else:
         agent = load_init(args.init) if args.init else SequencePolicy(NetConfig(dim=args.dim)).train()
     opt = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
@@ -105,10 +107,9 @@ def main(args: Args) -> dict[str, Any]:
         reward_fn = gail_reward_fn(load_discriminator(disc), args.gail_coef)
     # a resumed run draws fresh episodes and samples (seeded by the step), still deterministic
     run_seed = args.seed + step
-    env = make_env(source, args.num_envs, run_seed, args.max_episode_steps)
-    obs, _ = env.reset(seed=run_seed)
+    dist = TrainingDistribution(args, args.num_envs, run_seed, args.max_episode_steps)
     gen = torch.Generator().manual_seed(run_seed)
-    tracker = EpisodeTracker(args.num_envs)
+    trackers = [EpisodeTracker(args.num_envs) for _ in dist.streams]
     batch = args.num_envs * args.num_steps
     mb_size = batch // args.num_minibatches
 
@@ -125,7 +126,12 @@ def main(args: Args) -> dict[str, Any]:
         if writer:
             for k, v in result.items():
                 writer.add_scalar(f"eval/{k}", v, step)
-        save_training_state(run_dir, agent, opt, step, {"algo": "ppo", "task": args.task, "eval": result})
+        record = [
+            *base_record,
+            stage("ppo", args, step, {"learning_rate": args.learning_rate}, args.init, gail_reward=args.gail),
+        ]
+        extra = {"algo": "ppo", "task": args.task, "eval": result, "training": record}
+        save_training_state(run_dir, agent, opt, step, extra)
         pbar.set_postfix(success=f"{result['success_rate']:.2f}")
         return result
 
@@ -137,10 +143,19 @@ def main(args: Args) -> dict[str, Any]:
         if args.anneal_lr:
             opt.param_groups[0]["lr"] = args.learning_rate * max(1.0 - step / args.total_steps, 0.0)
         agent.eval()
+        k = dist.turn % len(dist.streams)
+        stream = dist.next(step / args.total_steps)
         ro = collect_rollout(
-            agent, env, obs, args.num_steps, args.gamma, gen, reward_fn=reward_fn, tracker=tracker
+            agent,
+            stream.env,
+            stream.obs,
+            args.num_steps,
+            args.gamma,
+            gen,
+            reward_fn=reward_fn,
+            tracker=trackers[k],
         )
-        obs = ro.last_obs
+        obs = stream.obs = ro.last_obs
         step += batch
         pbar.update(batch)
         with torch.no_grad():

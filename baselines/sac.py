@@ -73,6 +73,7 @@ from maniskill_recon.policies.rollout import (
     write_json,
 )
 from maniskill_recon.policies.run_args import RLArgs, tensorboard_writer
+from maniskill_recon.policies.training_record import read_record, stage
 
 
 @dataclass
@@ -102,6 +103,9 @@ class Args(RLArgs):
     """transitions in the replay buffer before the first update"""
     gradient_steps: int = 1
     """gradient updates (critics, actor, alpha, soft target update) per batched env step"""
+    utd: float = 0.0
+    """update-to-data ratio: gradient updates per env transition (e.g. 1/128: one update every 128
+    transitions, whatever ``num_envs``); 0 = ``gradient_steps`` per batched step"""
     max_grad_norm: float = 10.0
     """gradient clipping of actor and critics"""
     save_buffer: bool = False
@@ -310,16 +314,28 @@ def real_next_obs(env: Any, next_obs: ObsBatch, done: torch.Tensor, info: dict[s
     return final
 
 
+def updates_per_transition(args: Args) -> float:
+    """The run's update-to-data ratio: ``--utd``, or ``gradient_steps`` per ``num_envs`` transitions."""
+    return args.utd if args.utd > 0 else args.gradient_steps / args.num_envs
+
+
 def main(args: Args) -> dict[str, Any]:
     set_torch_threads(args.torch_threads)
     seed_everything(args.seed)
     run_dir = Path(args.run_dir or Path("runs") / args.exp_name)
     source = make_source(args.task, args.scramble_min, args.scramble_max)
+    if args.targets != "task":
+        raise SystemExit(
+            "sac.py trains on one target only (--targets task): its replay buffer holds one size"
+        )
+    base_record = read_record(args.init)
     if args.resume:
         actor = load_checkpoint(run_dir / "policy.safetensors")[0].train()
+        base_record = read_record(run_dir / "policy.safetensors")[:-1]
     else:
         actor = load_init(args.init) if args.init else SequencePolicy(NetConfig(dim=args.dim)).train()
     sac = SAC(args, actor)
+    rates = {"actor_lr": args.actor_lr, "critic_lr": args.critic_lr, "alpha_lr": args.alpha_lr}
     step = sac.load(run_dir) if args.resume else 0
     start_step = step
     rb = ReplayBuffer(args.buffer_size, source.num_modules)
@@ -347,14 +363,16 @@ def main(args: Args) -> dict[str, Any]:
                 writer.add_scalar(f"eval/{k}", v, step)
         if args.save_buffer:
             rb.save(run_dir / "replay.safetensors")
-        sac.save(run_dir, step, {"algo": "sac", "task": args.task, "eval": result, "alpha": sac.alpha})
+        record = [*base_record, stage("sac", args, step, rates, args.init, utd=updates_per_transition(args))]
+        extra = {"algo": "sac", "task": args.task, "eval": result, "alpha": sac.alpha, "training": record}
+        sac.save(run_dir, step, extra)
         pbar.set_postfix(success=f"{result['success_rate']:.2f}")
         return result
 
     if step == 0:  # the starting point of the learning curve (the IL policy's level with --init)
         evaluate_and_save()
     t0 = time.time()
-    updates = 0
+    updates, credit = 0, 0.0
     stats: dict[str, float] = {}
     next_eval = (step // args.eval_interval + 1) * args.eval_interval
     next_log = (step // args.log_interval + 1) * args.log_interval
@@ -368,9 +386,11 @@ def main(args: Args) -> dict[str, Any]:
         step += args.num_envs
         pbar.update(args.num_envs)
         if len(rb) >= max(args.learning_starts, args.batch_size):
-            for _ in range(args.gradient_steps):
+            credit += args.num_envs * updates_per_transition(args)
+            while credit >= 1.0 - 1e-9:
                 stats = sac.update(rb.sample(args.batch_size, gen))
                 updates += 1
+                credit -= 1.0
         if step >= next_log:
             next_log = (step // args.log_interval + 1) * args.log_interval
             episodes = tracker.pop()

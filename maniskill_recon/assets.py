@@ -1,4 +1,9 @@
-"""Paths to the repository's assets and loaders for the bundled spacecraft tasks."""
+"""Paths to the repository's assets and loaders for the bundled spacecraft tasks.
+
+The assets are found at ``$RECON_ASSETS`` when set; else in an installed package's own copy
+(``maniskill_recon/_assets``, put there by the wheel build: ``setup.py``); else in the source
+tree's top-level ``assets/`` (a checkout or an editable install).
+"""
 
 from __future__ import annotations
 
@@ -10,7 +15,15 @@ from pathlib import Path
 from maniskill_recon.model.files import load_task
 from maniskill_recon.model.task import Task
 
-ASSETS_DIR = Path(os.environ.get("RECON_ASSETS", Path(__file__).resolve().parent.parent / "assets"))
+
+def _assets_dir() -> Path:
+    if os.environ.get("RECON_ASSETS"):
+        return Path(os.environ["RECON_ASSETS"])
+    packaged = Path(__file__).resolve().parent / "_assets"
+    return packaged if packaged.is_dir() else Path(__file__).resolve().parent.parent / "assets"
+
+
+ASSETS_DIR = _assets_dir()
 SPACECRAFT_DIR = ASSETS_DIR / "spacecraft"
 DEFAULT_TASK_FILE = SPACECRAFT_DIR / "default16.task.json"
 GENERALISATION_TASK_FILE = SPACECRAFT_DIR / "station16.task.json"

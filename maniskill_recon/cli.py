@@ -64,17 +64,49 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("task")
     sc.add_argument("plan")
 
-    sd = sub.add_parser("demo", help="plan the default 16-module spacecraft and print its table")
-    sd.add_argument("--planner", default="best", choices=sorted(PLANNERS))
-    sd.add_argument("--time-limit", type=_positive, default=None)
+    sd = sub.add_parser(
+        "demo",
+        help="the whole pipeline on default16: lattice plan, executable plan, physics, video, summary",
+    )
+    sd.add_argument("--task", default="default16", help="bundled task name or recon-task/1 file")
+    sd.add_argument("--out", default="recon-demo", help="folder of everything it writes (default recon-demo)")
+    sd.add_argument("--no-video", action="store_true", help="skip the video (a faster look)")
+    sd.add_argument(
+        "--replan", action="store_true", help="plan the arm's plan live instead of reusing the committed one"
+    )
+    sd.add_argument("--planner", default="best", choices=sorted(PLANNERS), help="lattice planner")
+    sd.add_argument("--time-limit", type=_positive, default=None, help="lattice planner's limit in seconds")
+    sd.add_argument(
+        "--walking", choices=["physical", "kinematic"], default="physical", help="simulate the walks or not"
+    )
+
+    sfg = sub.add_parser("figures", help="reproduce the paper's Fig. 10-12 as PNG files")
+    sfg.add_argument("--out", default="leaderboard/figures", help="folder of the PNGs")
+    sfg.add_argument("--only", help="comma-separated subset of fig10,fig11,fig12")
+    sfg.add_argument("--task", default="default16", help="bundled task name or recon-task/1 file")
+    sfg.add_argument(
+        "--plan", help="recon-plan/1 file executed for Fig. 11-12 (default: the task's arm_aware plan)"
+    )
+    sfg.add_argument(
+        "--states", help="Fig. 12 from these recorded states (the .states.npz beside a recon execute video)"
+    )
 
     sb = sub.add_parser("bench", help="run benchmark suites and write leaderboard files")
     sb.add_argument(
         "suite",
         choices=[
-            "planning", "throughput", "execution", "learning", "oracle", "arm", "robustness", "kinematics"
+            "planning",
+            "throughput",
+            "execution",
+            "learning",
+            "oracle",
+            "arm",
+            "robustness",
+            "kinematics",
+            "depth-docking",
+            "all",
         ],
-        help="which benchmark",
+        help="which benchmark ('all': every suite not yet done at this commit, then the page)",
     )
     sb.add_argument("--out-dir", default="leaderboard", help="where the leaderboard files go")
     sb.add_argument(
@@ -85,6 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
     sb.add_argument("--time-limit", type=_positive, default=10.0, help="per-task limit in seconds")
     sb.add_argument("--tasks-per-suite", type=int, default=10, help="tasks in each suite")
     sb.add_argument("--quick", action="store_true", help="tiny run (for smoke tests); writes nothing")
+    sb.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="recon bench all: print the commands (and what is done already), run nothing",
+    )
     sb.add_argument("--seed", type=int, default=0)
     sp_ = sb.add_argument_group("planning")
     sp_.add_argument(
@@ -131,12 +168,37 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.01,
         help="recon bench robustness: joint noise (rad) at every episode's start (seeds: --seeds)",
     )
+    from maniskill_recon.bench.depth_docking import add_arguments as add_depth_docking_arguments
+
+    add_depth_docking_arguments(sb)
     sl = sb.add_argument_group("learning")
-    sl.add_argument("--algos", default="a3c,ppo,sac", help="RL algorithms (each from scratch and from IL)")
+    sl.add_argument(
+        "--methods",
+        default="bc,gail,bc+gail,a3c,ppo,sac,bc+a3c,bc+ppo,bc+sac,bc+gail+a3c",
+        help="learning methods (stages joined by '+'; bc+gail+a3c is the paper's pipeline)",
+    )
+    sl.add_argument(
+        "--targets",
+        default="default16,random",
+        help="training targets: default16 and/or random (goal-conditioned)",
+    )
     sl.add_argument("--seeds", default="1,2,3", help="training seeds (comma-separated)")
-    sl.add_argument("--total-steps", type=int, default=50_000, help="env steps of every RL run")
+    sl.add_argument(
+        "--total-steps", type=int, default=0, help="env steps of every full RL/GAIL run (0: the budget's)"
+    )
+    sl.add_argument(
+        "--sweep-steps",
+        type=int,
+        default=0,
+        help="env steps of every learning-rate sweep run (0: the budget's)",
+    )
+    sl.add_argument(
+        "--a3c-gail-reward",
+        action="store_true",
+        help="the paper's pipeline's A3C stage adds its GAIL discriminator's reward to the env reward",
+    )
     sl.add_argument("--runs-dir", default="runs/learning", help="training runs (reused and resumed)")
-    sl.add_argument("--beam-time", type=_positive, default=5.0, help="policy-guided beam: s per task")
+    sl.add_argument("--beam-time", type=_positive, default=2.0, help="policy-guided beam: s per task")
     sl.add_argument(
         "--ray-address",
         help="run the training jobs (learning) or the planning runs (planning) as Ray tasks "
@@ -158,6 +220,12 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("plan", help="recon-plan/1 file")
     se.add_argument("--video", help="write an mp4 of what is simulated (carries and walks) here")
     se.add_argument("--report", help="write the execution report JSON here (atomically)")
+    se.add_argument(
+        "--video-seconds",
+        type=_positive,
+        default=110.0,
+        help="longest playback of the video (it speeds up to fit, at least 4x real time; default 110)",
+    )
     se.add_argument("--seed", type=int, default=0, help="seed of the start perturbations (default 0)")
     se.add_argument(
         "--init-noise",
@@ -184,6 +252,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="the structure world-fixed (default) or one free-floating rigid body that the arm's "
         "motion pushes and turns (needs --walking physical)",
     )
+    sdm = sub.add_parser(
+        "demos", help="demonstrations of the ManiSkill tasks (ManiSkill .h5 + .json trajectories)"
+    )
+    sdm.add_argument("action", choices=["generate", "bench"], help="write a dataset, or time the generator")
+    sdm.add_argument(
+        "--env", default="SpacecraftHandling-v1", choices=["SpacecraftHandling-v1", "SpacecraftWalkStep-v1"]
+    )
+    sdm.add_argument("--count", type=int, default=100, help="episodes (seeds SEED .. SEED+COUNT-1)")
+    sdm.add_argument("--out", help="dataset folder (generate; resumes where it stopped)")
+    sdm.add_argument(
+        "--task", help="task spec: a name, file, folder, or JSON ({'scramble': ...}, {'random': n})"
+    )
+    sdm.add_argument("--seed", type=int, default=0, help="first episode seed (default 0)")
+    sdm.add_argument("--chunk", type=int, default=50, help="episodes per resumable chunk (default 50)")
+    sdm.add_argument("--workers", type=int, default=1, help="processes recording chunks at once (default 1)")
     spg = sub.add_parser(
         "page", help="write the results page (every leaderboard table, figure and video) as one HTML file"
     )
@@ -246,20 +329,49 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from maniskill_recon.assets import default_task
-    from maniskill_recon.model.checker import check_plan
-    from maniskill_recon.planners import plan
-    from maniskill_recon.report import print_result
+    from rich.console import Console
 
-    task = default_task()
-    result = plan(task, args.planner, time_limit=args.time_limit)
-    print_result(task, result)
-    if result.plan is None or not check_plan(task, result.plan).ok:
-        return EXIT_BAD_PLAN
+    from maniskill_recon.demo import resolve, run_demo, summary_table
+
+    task = resolve(args.task)
+    console = Console(stderr=True)
+    res = run_demo(
+        task, args.out, video=not args.no_video, replan=args.replan, planner=args.planner,
+        time_limit=args.time_limit, walking=args.walking, console=console,
+    )  # fmt: skip
+    Console().print(summary_table(res))
+    if res.execution.get("interrupted"):
+        return 130
+    return EXIT_OK if res.ok else EXIT_BAD_PLAN
+
+
+def _cmd_figures(args: argparse.Namespace) -> int:
+    from maniskill_recon.demo import resolve
+    from maniskill_recon.render.figures import FIGURES, make_figures
+
+    only = FIGURES if args.only is None else [f.strip() for f in args.only.split(",") if f.strip()]
+    unknown = sorted(set(only) - set(FIGURES))
+    if unknown or not only:
+        names = ", ".join(unknown) or "(none given)"
+        raise ReconError(f"--only: unknown figure(s) {names}; known: {', '.join(FIGURES)}")
+    task = resolve(args.task)
+    for path in make_figures(
+        task, args.out, only, plan_file=args.plan, progress=True, argv=sys.argv, states=args.states
+    ):
+        print(path)
     return EXIT_OK
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.suite == "depth-docking":
+        from maniskill_recon.bench.depth_docking import run_depth_docking_bench
+
+        return run_depth_docking_bench(args, sys.argv)
+    if args.suite == "all":  # --quick: shorter suites into leaderboard-quick, never into leaderboard
+        from maniskill_recon.bench.all import QUICK_DIR, run_all
+
+        quick_dir = QUICK_DIR if args.out_dir.rstrip("/") == "leaderboard" else args.out_dir
+        return run_all(quick_dir if args.quick else args.out_dir, args.quick, args.dry_run)
     if args.suite == "planning":
         from maniskill_recon.bench.planning import run_planning_bench
 
@@ -335,6 +447,7 @@ def _cmd_execute(args: argparse.Namespace) -> int:
         time_limit=args.time_limit,
         progress=True,
         bus=args.bus,
+        video_seconds=args.video_seconds,
     )
     if result["interrupted"]:
         print(
@@ -358,6 +471,29 @@ def _cmd_execute(args: argparse.Namespace) -> int:
     return EXIT_OK if result["success"] else EXIT_BAD_PLAN
 
 
+def _cmd_demos(args: argparse.Namespace) -> int:
+    import json
+
+    if args.count < 1 or args.chunk < 1 or args.workers < 1:
+        got = f"{args.count}, {args.chunk}, {args.workers}"
+        raise ReconError(f"--count, --chunk and --workers must be at least 1 (got {got})")
+    if args.action == "generate" and not args.out:
+        raise ReconError("demos generate needs --out DIR")
+    from maniskill_recon.sim.demos import benchmark_demos, generate_demos, parse_task_spec  # loads SAPIEN
+
+    task = parse_task_spec(args.task)
+    if args.action == "bench":
+        summary = benchmark_demos(
+            args.env, args.count, task=task, seed=args.seed, workers=args.workers, chunk=args.chunk
+        )
+    else:
+        summary = generate_demos(
+            args.env, args.count, args.out, task=task, seed=args.seed, chunk=args.chunk, workers=args.workers
+        )
+    print(json.dumps(summary, indent=2))
+    return EXIT_OK
+
+
 def _cmd_page(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -374,10 +510,12 @@ COMMANDS = {
     "plan": _cmd_plan,
     "check": _cmd_check,
     "demo": _cmd_demo,
+    "figures": _cmd_figures,
     "bench": _cmd_bench,
     "generate": _cmd_generate,
     "execute": _cmd_execute,
     "page": _cmd_page,
+    "demos": _cmd_demos,
 }
 
 

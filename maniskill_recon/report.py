@@ -37,6 +37,21 @@ def _cell(cell: tuple[int, ...]) -> str:
     return "(" + ",".join(str(c) for c in cell) + ")"
 
 
+def proof(task: Task, result: PlanResult) -> str:
+    """Why a plan is optimal, or how far from a proven bound it may be, in one sentence."""
+    if result.plan is None:
+        return f"no plan; proven lower bound {result.lower_bound}"
+    n, lb = len(result.plan.moves), task.lower_bound()
+    if result.optimal and n == lb:
+        return (
+            f"optimal: {n} moves = the lower bound ({lb} target cells are not yet filled right, "
+            "and a move fills at most one)"
+        )
+    if result.optimal:
+        return f"optimal: {n} moves = the bound {result.lower_bound} proven by exhausting A* (task LB {lb})"
+    return f"{n} moves, not proven optimal: proven lower bound {result.lower_bound}"
+
+
 def print_result(task: Task, result: PlanResult, console: Console | None = None) -> None:
     console = console or Console(width=max(100, Console().width))
     if result.plan is not None:

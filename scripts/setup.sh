@@ -14,29 +14,38 @@ if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
   .venv/bin/python -m pip install -q -r constraints/torch-cpu.txt
 fi
 echo "[setup] installing maniskill-recon and its dependencies into .venv"
-.venv/bin/python -m pip install -q -e ".[dev]" 2>&1 | grep -v "^WARNING: Location" || true
+.venv/bin/python -m pip install -q -e ".[dev,pointcloud]" 2>&1 | grep -v "^WARNING: Location" || true
 .venv/bin/python -c "import maniskill_recon, torch, sapien, mani_skill" \
   || { echo "[setup] ERROR: the install is incomplete"; exit 1; }
 bash scripts/ensure_vulkan.sh
+# Debian packages from the machine's configured apt sources (root or passwordless sudo); the
+# package lists may be stale or absent on a new machine: refreshed only when an install fails.
+apt_install() {
+  local SUDO=""
+  if [ "$(id -u)" != "0" ]; then
+    if command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then SUDO="sudo -n"; else return 2; fi
+  fi
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "$@" >/dev/null 2>&1 \
+    || { $SUDO apt-get update -qq >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "$@" >/dev/null 2>&1; }
+}
+# open3d (depth-based docking) links the system library libusb-1.0
+if ! .venv/bin/python -c "import open3d" >/dev/null 2>&1; then
+  echo "[setup] open3d does not import: installing Debian's libusb-1.0-0 (open3d links it)"
+  apt_install libusb-1.0-0 || true
+  .venv/bin/python -c "import open3d" >/dev/null 2>&1 \
+    || echo "[setup] WARNING: open3d still does not import (run 'apt-get install -y libusb-1.0-0' as root); depth docking needs it"
+fi
 # The results page's test renders leaderboard/index.html in headless Chromium: Debian's chromium
-# package, from the machine's configured apt sources. Without it that one test is skipped.
+# package. Without it that one test is skipped.
 if command -v chromium >/dev/null 2>&1; then
   echo "[setup] chromium for the results page's test: found"
 else
-  SUDO=""
-  if [ "$(id -u)" != "0" ] && command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then SUDO="sudo -n"; fi
-  if [ "$(id -u)" != "0" ] && [ -z "$SUDO" ]; then
-    echo "[setup] WARNING: chromium is missing and installing it needs root: run 'apt-get install -y chromium'" \
-      "as root (until then the results page's browser test is skipped)"
+  echo "[setup] installing Debian's chromium package (the results page's test renders the page in it)"
+  if apt_install chromium; then
+    echo "[setup] chromium: installed ($(chromium --version 2>/dev/null || echo 'version unknown'))"
   else
-    echo "[setup] installing Debian's chromium package (the results page's test renders the page in it)"
-    apt_install() { DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq chromium >/dev/null 2>&1; }
-    # the package lists may be stale or absent on a new machine: refresh them only when needed
-    if apt_install || { $SUDO apt-get update -qq >/dev/null 2>&1 && apt_install; }; then
-      echo "[setup] chromium: installed ($(chromium --version 2>/dev/null || echo 'version unknown'))"
-    else
-      echo "[setup] WARNING: apt-get could not install chromium; the results page's browser test is skipped"
-    fi
+    echo "[setup] WARNING: could not install chromium (needs root or sudo: 'apt-get install -y chromium');" \
+      "the results page's browser test is skipped"
   fi
 fi
 echo "[setup] done"

@@ -112,7 +112,98 @@ def test_generate_writes_valid_tasks(tmp_path):
     assert main(["generate", "scramble", "--depth", "4", "--out", str(tmp_path / "s.task.json")]) == 0
 
 
-def test_demo_prints_the_table(capsys):
-    assert main(["demo", "--time-limit", "30"]) == 0
+def test_demo_prints_the_lattice_table_and_its_proof(capsys):
+    """The demo's first stage on default16 (the whole pipeline is tested on example-L4 in
+    test_demo.py): the table and the proof that 15 moves are optimal."""
+    from rich.console import Console
+
+    from maniskill_recon.assets import default_task
+    from maniskill_recon.planners import plan
+    from maniskill_recon.report import print_result, proof
+
+    task = default_task()
+    result = plan(task, "best", time_limit=30)
+    print_result(task, result, Console(width=120))
     out = capsys.readouterr().out
     assert "default16" in out and "optimal (proven)" in out
+    assert proof(task, result).startswith("optimal: 15 moves = the lower bound (15 target cells")
+
+
+def _bench_all_lines(capsys, *args):
+    assert main(["bench", "all", "--dry-run", *args]) == 0
+    return capsys.readouterr().out.splitlines()
+
+
+def test_bench_all_quick_dry_run_prints_the_quick_commands(tmp_path, capsys, monkeypatch):
+    from maniskill_recon.bench.all import QUICK_DIR, STEPS
+
+    monkeypatch.chdir(tmp_path)
+    lines = _bench_all_lines(capsys, "--quick")
+    runs = [ln.split(": ", 1)[1] for ln in lines if ln.startswith("[") and not ln.startswith("[page]")]
+    assert len(runs) == len(STEPS) and all(r.endswith(f"--out-dir {QUICK_DIR}") for r in runs[:-1])
+    assert runs[-1] == f"recon figures --only fig10,fig11 --out {QUICK_DIR}/figures"
+    assert runs[0] == "recon bench planning --planners greedy,best --time-limit 2 --tasks-per-suite 1 " + (
+        f"--out-dir {QUICK_DIR}"
+    )
+    assert lines[-1] == f"[page] recon page --leaderboard-dir {QUICK_DIR}"
+    assert not (tmp_path / QUICK_DIR).exists()  # a dry run runs nothing
+
+
+def test_bench_all_uses_the_committed_commands(capsys):
+    """Into leaderboard/ the commands are the ones each committed table names, word for word
+    (learning's named temporary folders, kinematics an explicit --out-dir: not compared)."""
+    from tests.conftest import ROOT
+
+    lines = _bench_all_lines(capsys)
+    printed = {}
+    for ln in lines[1:-1]:  # "[k/n] name: recon ..." or "[k/n] name: done ..., skipped (recon ...)"
+        printed[ln.split("]")[1].split(":")[0].strip()] = ln.split("recon ", 1)[1].rstrip(")")
+    stems = ("planning", "planning_scale", "arm_planning", "execution", "oracle", "robustness", "throughput")
+    for stem in stems:
+        md = (ROOT / "leaderboard" / f"{stem}.md").read_text()
+        committed = md.split("- command: `recon ", 1)[1].split("`", 1)[0]
+        assert printed[stem] == committed, stem
+
+
+def test_bench_all_skips_a_table_complete_at_this_commit(tmp_path, capsys):
+    from maniskill_recon.bench.provenance import git_commit
+
+    def table(commit, rows=({"x": 1},), exts=("json", "md", "csv")):
+        for ext in exts:
+            data = {"provenance": {"commit": commit}, "rows": list(rows)}
+            (tmp_path / f"throughput.{ext}").write_text(json.dumps(data) if ext == "json" else "x")
+
+    def skipped():
+        lines = _bench_all_lines(capsys, "--out-dir", str(tmp_path))
+        return any("throughput: done at this commit, skipped" in ln for ln in lines)
+
+    table(git_commit())
+    assert skipped()
+    table("0" * 40)  # another commit
+    assert not skipped()
+    table(git_commit(), rows=())  # no rows
+    assert not skipped()
+    (tmp_path / "throughput.csv").unlink()
+    table(git_commit(), exts=("json", "md"))  # a file missing
+    assert not skipped()
+
+
+def test_bench_all_skips_figures_made_at_this_commit(tmp_path, capsys):
+    from maniskill_recon.bench.all import STEPS
+    from maniskill_recon.bench.provenance import git_commit
+
+    names = next(s.stems for s in STEPS if s.figures)
+    folder = tmp_path / "figures"
+    folder.mkdir()
+    for name in names:
+        (folder / name).write_bytes(b"png")
+
+    def skipped(commit, files):
+        prov = {"provenance": {"commit": commit}, "files": files}
+        (folder / "provenance.json").write_text(json.dumps(prov))
+        lines = _bench_all_lines(capsys, "--out-dir", str(tmp_path))
+        return any("figures: done at this commit, skipped" in ln for ln in lines)
+
+    assert skipped(git_commit(), list(names))
+    assert not skipped(git_commit(), list(names[:2]))  # fig12 not made
+    assert not skipped("0" * 40, list(names))

@@ -11,8 +11,9 @@ import pytest
 import torch
 
 from maniskill_recon.assets import default_task, generalisation_task
-from maniskill_recon.bench import learning, learning_stats
-from maniskill_recon.bench.learning_plots import CURVES, PER_STEP, plot_all
+from maniskill_recon.bench import learning, learning_methods, learning_stats
+from maniskill_recon.bench import learning_suites as suites_mod
+from maniskill_recon.bench.learning_plots import CURVES, GENERALISATION, PER_STEP, band, plot_all
 from maniskill_recon.envs.task_sources import TaskList
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.generators import scramble
@@ -22,13 +23,23 @@ from maniskill_recon.policies.rollout import evaluate_tasks, make_env
 
 def test_heldout_suites_are_fixed_nontrivial_and_complete() -> None:
     a, b = learning.heldout_suites(per_depth=2, unseen=3), learning.heldout_suites(per_depth=2, unseen=3)
-    assert list(a) == [f"scramble16-d{d}" for d in learning.DEPTHS] + ["station16", "unseen16"]
+    depths = [f"-d{d}" for d in suites_mod.DEPTHS]
+    assert list(a)[:8] == ["scramble16" + d for d in depths]
+    assert list(a)[8:16] == ["unseen16" + d for d in depths]
+    assert {"reshape16", "station16", "random8-d4", "random24-d16", "random32-d8"} <= set(a)
     for name in a:
         assert [t.initial for t in a[name]] == [t.initial for t in b[name]]  # seeded: the same every run
-        assert all(t.num_modules == 16 and t.lower_bound() > 0 for t in a[name])
+        assert all(t.lower_bound() > 0 for t in a[name])
     assert a["station16"][0].target == generalisation_task().target
     assert all(t.target == default_task().target for t in a["scramble16-d8"])
-    assert len(a["station16"]) == 1 + len(learning.DEPTHS) and len(a["unseen16"]) == 3
+    assert len(a["station16"]) == 1 + len(suites_mod.DEPTHS) and len(a["reshape16"]) == 3
+    assert {t.num_modules for t in a["random32-d16"]} == {32} and {
+        t.num_modules for t in a["unseen16-d2"]
+    } == {16}
+    # unseen targets: each task its own target, with type names the default spacecraft does not use
+    unseen = a["unseen16-d4"]
+    assert len({t.target for t in unseen}) == len(unseen)
+    assert not set(unseen[0].initial.types) & set(default_task().initial.types)
 
 
 def test_mean_ci_is_the_t_interval() -> None:
@@ -50,26 +61,84 @@ def test_first_step_reaching_reads_the_curve_in_step_order() -> None:
     assert learning_stats.first_step_reaching(hist, 0.99) is None
 
 
-def test_aggregate_pools_seeds_per_method() -> None:
-    def rec(method: str, seed: int, ok: list[bool]) -> dict:
-        res = {"success": ok, "moves": [4] * len(ok), "lb": [2] * len(ok)}
-        return {
-            "method": method,
-            "seed": seed,
-            "train_env_steps": 100,
-            "train_wall_s": 1.0,
-            "steps_to_90": 50 if all(ok) else None,
-            "history": [{"step": 100, "success_rate": 0.5}],
-            "heldout": {"unseen16": {"greedy": res}},
-        }
+def _record(method: str, seed: int, ok: list[bool], targets: str = "default16") -> dict:
+    res = {"success": ok, "moves": [4] * len(ok), "lb": [2] * len(ok)}
+    return {
+        "method": method,
+        "targets": targets,
+        "seed": seed,
+        "train_env_steps": 100,
+        "train_wall_s": 1.0,
+        "steps_to_90": 50 if all(ok) else None,
+        "history": [
+            {"step": 0, "success_rate": 0.1, "mean_return": -2.0},
+            {"step": 100, "success_rate": 0.5, "mean_return": -1.0},
+        ],
+        "heldout": {"reshape16": {"greedy": res}, "unseen16-d4": {"greedy": res}},
+    }
 
-    rows = learning_stats.aggregate([rec("a3c", 1, [True, False]), rec("a3c", 2, [True, True])], ["unseen16"])
-    (row,) = rows
-    assert row["method"] == "a3c" and row["seeds"] == 2
-    assert row["unseen16_success"].startswith("75.0 ± ")
-    assert row["unseen16_moves_per_lb"] == "2.000 ± 0.000"
+
+def test_aggregate_pools_seeds_per_method_and_rows_have_exactly_the_columns() -> None:
+    recs = [
+        _record("a3c", 1, [True, False]),
+        _record("a3c", 2, [True, True]),
+        _record("a3c", 1, [False] * 2, "random"),
+    ]
+    rows, per_suite = learning_stats.aggregate(recs, ["reshape16", "unseen16-d4"])
+    assert [(r["method"], r["targets"], r["seeds"]) for r in rows] == [
+        ("a3c", "default16", 2),
+        ("a3c", "random", 1),
+    ]
+    assert all(list(r) == learning_stats.COLUMNS for r in rows)  # the leaderboard schema: keys are columns
+    row = rows[0]
+    assert row["reshape16_success"].startswith("75.0 ± ") and row["unseen16_d2_8_success"].startswith(
+        "75.0 ± "
+    )
+    assert row["reshape16_moves_per_lb"] == "2.000 ± 0.000"
     assert row["steps_to_90"] == "50 (1/2)"
-    assert "scr16_d2_8_success" not in row
+    assert row["scr16_success"] is None and row["random32_success"] is None
+    assert rows[1]["reshape16_success"] == "0.0"  # one seed: no interval
+    by_suite = {(p["targets"], p["suite"]): p for p in per_suite}
+    assert by_suite[("default16", "unseen16-d4")]["success"] == 75.0
+    assert by_suite[("random", "reshape16")] == {
+        "method": "a3c",
+        "targets": "random",
+        "suite": "reshape16",
+        "seeds": 1,
+        "success": 0.0,
+        "moves_per_lb": None,
+        "steps": None,
+    }
+
+
+def test_the_job_graph_orders_sweeps_parents_and_seeds() -> None:
+    jobs = learning.build_jobs(["bc+gail+a3c", "sac"], ["default16", "random"], [1, 2])
+    names = {j.name: j for j in jobs}
+    assert "sac-random-s1" not in names and "sac-default16-s1-lr0" in names  # SAC: one target only
+    paper = names["bc_gail_a3c-random-s2"]
+    deps = sorted(d.name for d in paper.deps)
+    assert deps == ["bc_gail-random-s2"] + [f"bc_gail_a3c-random-s1-lr{g}" for g in range(3)]
+    sweep = names["bc_gail_a3c-random-s1-lr2"]
+    assert [d.name for d in sweep.deps] == ["bc_gail-random-s1"]  # the sweep starts from the first seed
+    assert [d.name for d in names["bc_gail-random-s1"].deps][0] == "bc-random-s1"
+    assert names["bc_gail_a3c-default16-s1-tableI"].kind == "tableI"
+    assert len(names) == len(jobs)  # every run once
+
+
+def test_the_rate_is_chosen_on_validation(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    sweep = [learning.Job("a3c", "default16", 1, "sweep", g) for g in range(3)]
+    scores = {
+        "a3c-default16-s1-lr0": (50.0, 1.2),
+        "a3c-default16-s1-lr1": (80.0, 1.5),
+        "a3c-default16-s1-lr2": (80.0, 1.1),
+    }
+    monkeypatch.setattr(learning, "validation_score", lambda run_dir, tasks: scores[run_dir.name])
+    grid, table = learning.choose_rate(sweep, tmp_path, [])
+    assert grid == 2 and [r["validation_success"] for r in table] == [50.0, 80.0, 80.0]
+    scores["a3c-default16-s1-lr2"] = (80.0, 1.5)
+    assert learning.choose_rate(sweep, tmp_path, [])[0] == 1  # a tie goes to the lower index
+    assert learning_methods.rates("a3c", 0) == {"actor_lr": 1e-5, "critic_lr": 2e-5}  # index 0 is Table I
+    assert learning_methods.rates("ppo", 2) == {"learning_rate": pytest.approx(1e-3)}
 
 
 def test_task_index_reset_plays_every_listed_task_in_order() -> None:
@@ -89,44 +158,57 @@ def test_task_index_reset_plays_every_listed_task_in_order() -> None:
 
 
 def test_a_run_folder_with_other_settings_is_refused(tmp_path: Path) -> None:
-    cmd = learning.train_command("a3c", "il", 1, tmp_path, 1000)
-    assert cmd[cmd.index("--init") + 1] == str(tmp_path / "il-s1" / "policy.safetensors")
+    budget = learning_methods.BUDGETS["full"]
+    job = learning.Job("bc+a3c", "default16", 1, "full")
+    cmd = learning.command(job, tmp_path, {"full": 1000, "sweep": 10}, budget, 1, False)
+    assert cmd[cmd.index("--init") + 1] == str(tmp_path / "bc-default16-s1" / "policy.safetensors")
     assert cmd[cmd.index("--eval-interval") + 1] == "100"
-    run_dir = tmp_path / "a3c-il-s1"
+    assert cmd[cmd.index("--actor-lr") + 1] == "0.0001" and cmd[cmd.index("--critic-lr") + 1] == "0.0002"
+    run_dir = tmp_path / job.name
     run_dir.mkdir()
-    (run_dir / "bench.json").write_text(
-        json.dumps({"command": learning.train_command("a3c", "il", 1, tmp_path, 9)})
-    )
+    other = learning.command(job, tmp_path, {"full": 9, "sweep": 10}, budget, 1, False)
+    (run_dir / "bench.json").write_text(json.dumps({"command": other}))
     with pytest.raises(ReconError, match="trained with other settings"):
-        learning._finished(run_dir, cmd, "a3c", 1000)
+        learning._finished(run_dir, cmd, 1000, False)
     (run_dir / "bench.json").write_text(json.dumps({"command": cmd}))
-    assert not learning._finished(run_dir, cmd, "a3c", 1000)
+    assert not learning._finished(run_dir, cmd, 1000, False)
     (run_dir / "summary.json").write_text(json.dumps({"step": 999}))
-    assert not learning._finished(run_dir, cmd, "a3c", 1000)  # interrupted: resume, not reuse
+    assert not learning._finished(run_dir, cmd, 1000, False)  # interrupted: resume, not reuse
     (run_dir / "summary.json").write_text(json.dumps({"step": 1000}))
-    assert learning._finished(run_dir, cmd, "a3c", 1000)
+    assert learning._finished(run_dir, cmd, 1000, False)
 
 
 def test_figures_are_drawn_from_the_log(tmp_path: Path) -> None:
-    hist = [{"step": s, "success_rate": s / 100, "mean_return": -1 + s / 100} for s in (0, 50, 100)]
-    runs = [
-        {
-            "method": m,
-            "algo": m.split("+")[-1],
-            "seed": s,
-            "history": hist,
-            **({"per_step_reward": {"default16": [-0.5, -0.25, 0.0]}} if m == "il+a3c" else {}),
-        }
-        for m in ("a3c", "il+a3c")
-        for s in (1, 2)
-    ]
+    runs = []
+    for m in ("a3c", "bc+gail+a3c"):
+        for seed in (1, 2):
+            r = _record(m, seed, [True, seed == 1])
+            r["heldout"] = {
+                **{f"unseen16-d{d}": {"greedy": {"success": [d < 8]}} for d in suites_mod.DEPTHS},
+                **{
+                    f"random{n}-d{d}": {"greedy": {"success": [n < 24]}}
+                    for n in (8, 24, 32)
+                    for d in (4, 8, 16)
+                },
+            }
+            if m == "bc+gail+a3c":
+                r["per_step_reward"] = {"default16": [-0.5, -0.25, 0.0]}
+            runs.append(r)
     path = tmp_path / "learning.json"
     path.write_text(
         json.dumps({"provenance": {"commit": "abc", "command": "recon bench learning"}, "runs": runs})
     )
     out = plot_all(path, tmp_path)
-    assert [p.name for p in out] == [CURVES, PER_STEP]
+    assert [p.name for p in out] == [CURVES, GENERALISATION, PER_STEP]
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in out)
+
+
+def test_the_band_is_the_95_percent_t_interval() -> None:
+    mean, lo, hi = band([[0.0, 10.0], [2.0, 10.0], [4.0, None]])
+    assert mean.tolist() == [2.0, 10.0]
+    half = learning_stats.mean_ci([0.0, 2.0, 4.0])[1]
+    assert hi[0] - mean[0] == pytest.approx(half) and mean[0] - lo[0] == pytest.approx(half)
+    assert lo[1] == hi[1] == 10.0  # no spread between the two seeds that have the point
 
 
 def test_quick_bench_trains_evaluates_and_reuses_its_runs(
@@ -139,28 +221,34 @@ def test_quick_bench_trains_evaluates_and_reuses_its_runs(
         "bench",
         "learning",
         "--quick",
-        "--algos",
-        "a3c",
+        "--methods",
+        "bc,bc+a3c",
+        "--targets",
+        "default16",
         "--seeds",
         "1",
-        "--total-steps",
-        "200",
-        "--runs-dir",
-        str(runs),
-        "--out-dir",
-        str(out),
-        "--beam-time",
-        "0.2",
     ]
+    argv += ["--runs-dir", str(runs), "--out-dir", str(out), "--beam-time", "0.2"]
     assert main(argv) == 0
     printed = capsys.readouterr().out
-    for method in ("method=il ", "method=a3c ", "method=il+a3c ", "method=il+a3c beam "):
+    for method in ("method=bc ", "method=bc+a3c "):
         assert method in printed
     assert not out.exists()  # --quick writes no leaderboard
-    summary = runs / "a3c-il-s1" / "summary.json"
+    assert sorted(p.name for p in runs.iterdir()) == ["bc-default16-s1"] + [
+        f"bc_a3c-default16-s1{t}" for t in ("", "-lr0", "-lr1", "-lr2")
+    ]
+    full = runs / "bc_a3c-default16-s1"
+    summary = full / "summary.json"
     history = json.loads(summary.read_text())["history"]
-    assert history[0]["step"] == 0 and history[-1]["step"] >= 200  # the curve starts at the IL policy
+    assert history[0]["step"] == 0 and history[-1]["step"] >= 200  # the curve starts at the BC policy
+    chosen = json.loads((full / "bench.json").read_text())["rate"]
+    assert chosen in (0, 1, 2)
+    record = json.loads((full / "policy.json").read_text())["extra"]["training"]
+    assert [s["algo"] for s in record] == ["bc", "a3c"]
+    assert record[1]["rates"] == learning_methods.rates("a3c", chosen)
     stamp = summary.stat().st_mtime_ns
     assert main(argv) == 0  # finished runs and their held-out results are reused, not retrained
     assert summary.stat().st_mtime_ns == stamp
-    assert (runs / "a3c-il-s1" / "heldout.json").exists()
+    assert (full / "heldout.json").exists() and (
+        runs / "bc_a3c-default16-s1-lr0" / "validation.json"
+    ).exists()

@@ -3,6 +3,7 @@ with small ``Args``: soft target updates, the critic regression, a tiny run from
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -189,3 +190,19 @@ def test_sac_checkpoint_round_trip_and_resume(tmp_path: Path) -> None:
     resumed = sac.main(sac_args(tmp_path, total_steps=480, resume=True, **kw))
     assert resumed["start_step"] == 320 and resumed["step"] == 480
     assert resumed["updates"] == 160 // 4 and [h["step"] for h in resumed["history"]] == [480]
+
+
+def test_the_update_to_data_ratio_sets_the_number_of_updates(tmp_path: Path) -> None:
+    """8 envs, 256 transitions, updates from 64 on (25 batched steps): 1 update per step by default,
+    one per 16 transitions (every second step) with --utd 1/16; the sidecar records the ratio."""
+    kw = dict(
+        num_envs=8, total_steps=256, learning_starts=64, batch_size=16, eval_episodes=4, eval_interval=256
+    )
+    default = sac.main(sac_args(tmp_path / "default", **kw))
+    ratio = sac.main(sac_args(tmp_path / "utd", utd=1 / 16, **kw))
+    assert (default["updates"], ratio["updates"]) == (25, 12)
+    (stage,) = json.loads((tmp_path / "utd" / "policy.json").read_text())["extra"]["training"]
+    assert (stage["algo"], stage["steps"], stage["utd"]) == ("sac", 256, 1 / 16)
+    assert stage["rates"] == {"actor_lr": 1e-5, "critic_lr": 1e-3, "alpha_lr": 3e-4}
+    with pytest.raises(SystemExit, match="one target only"):
+        sac.main(sac_args(tmp_path / "random", targets="random", **kw))

@@ -11,12 +11,12 @@ from hypothesis import strategies as st
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch, ik, ik_batch
 from maniskill_recon.motion.collision import point_box_distance, segment_box_distance
 from maniskill_recon.motion.surface_map import (
+    _FOOT_B_AXIS,
     FOOT_B_EXACT_M,
     FOOT_TILE_RADIUS_M,
     FOOT_TILES,
-    L,
     LINK_RADIUS_M,
-    _FOOT_B_AXIS,
+    L,
     foot_b_clearance,
 )
 from maniskill_recon.motion.trajectory import _at_roll_stops, _singular, cartesian_line, solve_poses

@@ -1,23 +1,23 @@
 """``recon bench learning``: the learning protocol of the sequence policies -> ``leaderboard/learning.*``.
 
-Protocol (every number of the table comes from it; ``--total-steps`` and ``--seeds`` scale it):
+Protocol (:mod:`.learning_methods` defines the methods, rate grids and budgets):
 
-- Training distribution: the default spacecraft's target, starts scrambled by 1..16 random legal moves.
-- ``il``: per seed, ``baselines/il.py`` (reversed random walks -> behaviour cloning -> GAIL discriminator).
-- RL: ``baselines/{a3c,ppo,sac}.py`` per seed, from scratch and from that seed's IL policy (``--init``),
-  all with the same env-step budget; each evaluates greedily on the training distribution every
-  budget / 10 steps, which gives the learning curves (``summary.json``'s history).
-- Held-out evaluation of every final policy, greedy with the mask, each task once: scrambles of the
-  default spacecraft at depths 2..16, the second 16-module structure ``station16`` (its own start and
-  scrambles of its target: the paper's generalisation test) and random 16-module targets. These task
-  lists are drawn from their own seeds, never by a training run; a low-depth scramble can still
-  coincide with a training start by chance, deep ones and the other suites practically cannot.
-- Policy-guided search: beam search over each seed's IL + A3C policy on the same suites.
+1. Every method (``bc``, ``gail``, ``bc+gail``, ``a3c``, ``ppo``, ``sac``, ``bc+a3c``, ``bc+ppo``,
+   ``bc+sac`` and the paper's pipeline ``bc+gail+a3c``) on every training distribution (``--targets``:
+   ``default16``, the paper's set-up, and ``random``, goal-conditioned on random targets).
+2. Learning-rate sweep: each method's last stage at three rates (Table I's, 10x, 100x), the first seed,
+   the sweep budget, started from the parent method's full run; the rate with the best greedy success
+   on ``validation16`` wins (its suite shares no target with the held-out ones).
+3. Full runs at the chosen rate for every seed (and, for the paper's pipeline, at Table I's rates too:
+   the row ``bc+gail+a3c [Table I]``), each evaluated greedily on the training distribution every
+   budget / 10 env steps (the learning curves).
+4. Held-out evaluation of every full run's final policy, each task once, greedy with the mask
+   (:mod:`.learning_suites`), and policy-guided beam search with the paper's pipeline.
 
-Training runs are separate processes (``sys.executable baselines/<algo>.py``), one after the other, or
-Ray tasks on a cluster with ``--ray-address``. A finished run (its ``summary.json`` reached the
-budget) is reused; an interrupted one resumes from its checkpoint. Per run the command, commit and
-budget are kept in ``bench.json``; a run folder made with other settings is refused, not overwritten.
+Runs are separate processes (``sys.executable baselines/<script>.py``), scheduled as their inputs
+become ready: one after the other, or as Ray tasks with ``--ray-address``. A finished run (its
+``summary.json`` reached the budget) is reused; an interrupted one resumes from its checkpoint; a run
+folder made with other settings is refused (``bench.json`` keeps each run's command and commit).
 """
 
 from __future__ import annotations
@@ -26,109 +26,138 @@ import argparse
 import json
 import shlex
 import subprocess
-import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
 from maniskill_recon.assets import default_task, generalisation_task
+from maniskill_recon.bench import learning_methods as lm
 from maniskill_recon.bench.learning_stats import COLUMNS, NOTES, aggregate, first_step_reaching
+from maniskill_recon.bench.learning_suites import heldout_suites, validation_suite
 from maniskill_recon.bench.provenance import git_commit, provenance, write_tables
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.files import write_json_atomic
-from maniskill_recon.model.generators import random_task, scramble
 from maniskill_recon.model.task import Task
 from maniskill_recon.policies.rollout import evaluate_tasks, set_torch_threads
 
-ALGORITHMS = ("a3c", "ppo", "sac")
-INITS = ("scratch", "il")
-DEPTHS = (2, 4, 6, 8, 10, 12, 14, 16)
-BASELINES = Path(__file__).resolve().parents[2] / "baselines"
-TRAIN = ["--task", "default16", "--scramble-min", "1", "--scramble-max", "16", "--torch-threads", "1"]
-# per-algorithm settings beside each script's defaults (Table I's where they apply; README: tuning notes)
-ALGO_ARGS = {
-    "a3c": ["--num-workers", "2"],
-    "ppo": [],
-    # one update per 32 env steps: at 16 modules an update (6 forward passes) costs ~0.17 s here
-    "sac": ["--num-envs", "32", "--actor-lr", "3e-4", "--critic-lr", "1e-3"],
-}
-IL_ARGS = ["--walk-max", "16", "--num-walks", "3000"]
-# ``--quick`` (the smoke test): tiny IL and evaluation, so the whole grid runs in a minute
-QUICK_IL_ARGS = ["--walk-max", "4", "--num-walks", "64", "--bc-steps", "50", "--gail-rounds", "1"]
-QUICK_ARGS = ["--eval-episodes", "8"]
+BEAM_METHOD = lm.PAPER
 
 
-# -- the held-out suites ---------------------------------------------------------------------------
-def _scrambles(base: Task, depth: int, count: int, rng: np.random.Generator, name: str) -> list[Task]:
-    out: list[Task] = []
-    while len(out) < count:
-        t = scramble(base, base.initial.types, depth, rng, name=f"{name}-d{depth}-{len(out)}")
-        if t.lower_bound() > 0:  # a walk can come back to the target: such a start tests nothing
-            out.append(t)
-    return out
+# -- the job graph -----------------------------------------------------------------------------------
+@dataclass
+class Job:
+    """One training run: ``method``'s last stage on ``targets`` for ``seed``; ``kind`` is ``sweep``
+    (grid point ``grid``), ``full`` (the chosen rate) or ``tableI`` (the paper's pipeline at Table I)."""
+
+    method: str
+    targets: str
+    seed: int
+    kind: str
+    grid: int = 0
+    deps: list[Job] = field(default_factory=list, repr=False)
+    done: bool = False
+    skipped: bool = False
+
+    @property
+    def name(self) -> str:
+        tag = {"sweep": f"lr{self.grid}", "full": "", "tableI": "tableI"}[self.kind]
+        return lm.run_name(self.method, self.targets, self.seed, tag)
 
 
-def heldout_suites(per_depth: int = 8, unseen: int = 32, seed: int = 2026) -> dict[str, list[Task]]:
-    """The evaluation tasks: ``scramble16-dD`` (D = 2..16), ``station16`` and ``unseen16``."""
-    base, station = default_task(), generalisation_task()
-    suites: dict[str, list[Task]] = {}
-    for d in DEPTHS:
-        suites[f"scramble16-d{d}"] = _scrambles(
-            base, d, per_depth, np.random.default_rng([seed, 1, d]), "scramble16"
-        )
-    st = [station]
-    for d in DEPTHS:
-        st += _scrambles(station, d, max(1, per_depth // 2), np.random.default_rng([seed, 2, d]), "station16")
-    suites["station16"] = st
-    rng = np.random.default_rng([seed, 3])
-    suites["unseen16"] = [
-        random_task(16, rng, null_orientation_p=0.3, name=f"unseen16-{k}") for k in range(unseen)
-    ]
-    return suites
+def build_jobs(methods: Sequence[str], targets: Sequence[str], seeds: Sequence[int]) -> list[Job]:
+    """Every run of the protocol with its dependencies (parents' full runs, the sweep of its rate)."""
+    full: dict[tuple[str, str, int], Job] = {}
+    sweeps: dict[tuple[str, str], list[Job]] = {}
+    jobs: list[Job] = []
+
+    def full_job(method: str, t: str, seed: int) -> Job:
+        key = (method, t, seed)
+        if key in full:
+            return full[key]
+        par = lm.parent(method)
+        deps = [full_job(par, t, seed)] if par else []
+        job = Job(method, t, seed, "full", deps=deps + sweep_jobs(method, t, seeds[0]))
+        full[key] = job
+        jobs.append(job)
+        return job
+
+    def sweep_jobs(method: str, t: str, seed: int) -> list[Job]:
+        if lm.stages(method)[-1] == "bc":
+            return []
+        if (method, t) not in sweeps:
+            par = lm.parent(method)
+            deps = [full_job(par, t, seed)] if par else []
+            sweeps[(method, t)] = [Job(method, t, seed, "sweep", g, deps) for g in range(len(lm.GRID))]
+            jobs.extend(sweeps[(method, t)])
+        return sweeps[(method, t)]
+
+    for t in targets:
+        for method in methods:
+            if t == "random" and "sac" in lm.stages(method):
+                continue  # SAC trains on one target only (its replay buffer holds one module count)
+            for seed in seeds:
+                job = full_job(method, t, seed)
+                if method == lm.PAPER:  # skipped if the sweep chose Table I's rates anyway
+                    jobs.append(Job(method, t, seed, "tableI", 0, list(job.deps)))
+    return jobs
 
 
-# -- training runs -----------------------------------------------------------------------------------
-def run_name(algo: str, init: str, seed: int) -> str:
-    return f"il-s{seed}" if algo == "il" else f"{algo}-{init}-s{seed}"
+# -- rate choice on the validation suite -------------------------------------------------------------
+def validation_score(run_dir: Path, tasks: list[Task]) -> tuple[float, float | None]:
+    """(greedy success %, moves/LB of the solved or None) of a run's final policy on ``validation16``
+    (cached)."""
+    from maniskill_recon.policies.checkpoint import load_checkpoint
+
+    path = run_dir / "policy.safetensors"
+    key = {
+        "sha": json.loads(path.with_suffix(".json").read_text())["sha256"],
+        "tasks": [t.name for t in tasks],
+    }
+    cache = run_dir / "validation.json"
+    if cache.exists() and (saved := json.loads(cache.read_text())).get("key") == key:
+        return tuple(saved["score"])  # type: ignore[return-value]
+    ep = evaluate_tasks(load_checkpoint(path)[0], tasks)
+    solved = ep["success"] & (ep["lb"] > 0)
+    ratio = float((ep["moves"][solved] / ep["lb"][solved]).mean()) if solved.any() else None
+    score = (100.0 * float(ep["success"].float().mean()), ratio)
+    write_json_atomic(cache, {"key": key, "score": list(score)})
+    return score
 
 
-def train_command(
-    algo: str, init: str, seed: int, runs: Path, total_steps: int, quick: bool = False
+def choose_rate(sweep: list[Job], runs: Path, tasks: list[Task]) -> tuple[int, list[dict[str, Any]]]:
+    """The grid index with the best validation success (then lower moves/LB, then lower index)."""
+    table = []
+    for job in sweep:
+        success, ratio = validation_score(runs / job.name, tasks)
+        table.append({"grid": job.grid, "validation_success": success, "validation_moves_per_lb": ratio})
+
+    def order(r: dict[str, Any]) -> tuple[float, float, int]:
+        ratio = r["validation_moves_per_lb"]
+        return -r["validation_success"], float("inf") if ratio is None else ratio, r["grid"]
+
+    best = min(table, key=order)
+    return int(best["grid"]), table
+
+
+# -- running ------------------------------------------------------------------------------------------
+def command(
+    job: Job, runs: Path, steps: dict[str, int], budget: lm.Budget, rate: int, gail_reward: bool
 ) -> list[str]:
-    """The exact training command of one run of the grid."""
-    run_dir = runs / run_name(algo, init, seed)
-    cmd = [
-        sys.executable,
-        str(BASELINES / f"{algo}.py"),
-        "--run-dir",
-        str(run_dir),
-        "--seed",
-        str(seed),
-        *TRAIN,
-    ]
-    if quick:
-        cmd += QUICK_ARGS
-    if algo == "il":
-        return cmd + (QUICK_IL_ARGS if quick else IL_ARGS)
-    cmd += [
-        "--no-progress",
-        "--total-steps",
-        str(total_steps),
-        "--eval-interval",
-        str(max(1, total_steps // 10)),
-        *ALGO_ARGS[algo],
-    ]
-    if init == "il":
-        cmd += ["--init", str(runs / run_name("il", "", seed) / "policy.safetensors")]
+    par = lm.parent(job.method)
+    init = runs / lm.run_name(par, job.targets, job.seed) / "policy.safetensors" if par else None
+    n = steps["sweep" if job.kind == "sweep" else "full"]
+    cmd = lm.train_command(job.method, job.targets, job.seed, runs / job.name, n, rate, init, budget)
+    if gail_reward and job.method == lm.PAPER and init is not None:
+        cmd += ["--gail", "--disc", str(init.with_name("discriminator.safetensors"))]
     return cmd
 
 
-def _finished(run_dir: Path, cmd: list[str], algo: str, total_steps: int) -> bool:
+def _finished(run_dir: Path, cmd: list[str], steps: int, bc: bool) -> bool:
     marker = run_dir / "bench.json"
     if marker.exists():
         saved = json.loads(marker.read_text())["command"]
@@ -139,7 +168,7 @@ def _finished(run_dir: Path, cmd: list[str], algo: str, total_steps: int) -> boo
     summary = run_dir / "summary.json"
     if not summary.exists():
         return False
-    return algo == "il" or json.loads(summary.read_text()).get("step", 0) >= total_steps
+    return bc or json.loads(summary.read_text()).get("step", 0) >= steps
 
 
 def _run(cmd: list[str], log: Path) -> float:
@@ -152,41 +181,63 @@ def _run(cmd: list[str], log: Path) -> float:
 
 
 def train_all(
-    jobs: list[tuple[str, str, int]],
+    jobs: list[Job],
     runs: Path,
-    total_steps: int,
+    steps: dict[str, int],
+    budget: lm.Budget,
     ray_address: str | None = None,
-    quick: bool = False,
-) -> None:
-    """Run every job of the grid not finished yet; IL runs first (the IL-initialised runs need them)."""
-    todo = []
-    for algo, init, seed in jobs:
-        run_dir = runs / run_name(algo, init, seed)
-        cmd = train_command(algo, init, seed, runs, total_steps, quick)
-        if _finished(run_dir, cmd, algo, total_steps):
-            continue
-        run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(run_dir / "bench.json", {"command": cmd, "commit": git_commit()})
-        resume = algo != "il" and (run_dir / "policy.safetensors").exists()
-        todo.append((algo, cmd + (["--resume"] if resume else []), run_dir / "train.log"))
-    stages = [[t for t in todo if t[0] == "il"], [t for t in todo if t[0] != "il"]]
-    if ray_address:
-        _train_ray(stages, ray_address)
-        return
-    for stage in stages:
-        for _, cmd, log in tqdm(stage, desc="training runs", unit="run"):
-            _run(cmd, log)
+    gail_reward: bool = False,
+) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """Run every job whose inputs are ready, wave after wave, until all are done; returns the sweep
+    tables by (method, targets)."""
+    val = validation_suite(per_depth=1 if budget is lm.BUDGETS["quick"] else 4)
+    chosen: dict[tuple[str, str], int] = {}
+    tables: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    remote = _ray_runner(ray_address) if ray_address else None
+    pbar = tqdm(total=len(jobs), desc="training runs", unit="run")
+    while pending := [j for j in jobs if not j.done]:
+        wave = [j for j in pending if all(d.done for d in j.deps)]
+        todo = []
+        for job in wave:
+            key = (job.method, job.targets)
+            sweep = [d for d in job.deps if d.kind == "sweep"]
+            if sweep and key not in chosen:
+                chosen[key], tables[key] = choose_rate(sweep, runs, val)
+            rate = chosen.get(key, 0) if job.kind == "full" else job.grid
+            if job.kind == "tableI" and chosen.get(key, 0) == 0:
+                job.skipped = True  # the full runs are at Table I's rates already
+                continue
+            cmd = command(job, runs, steps, budget, rate, gail_reward)
+            run_dir = runs / job.name
+            n = steps["sweep" if job.kind == "sweep" else "full"]
+            if not _finished(run_dir, cmd, n, lm.stages(job.method)[-1] == "bc"):
+                run_dir.mkdir(parents=True, exist_ok=True)
+                write_json_atomic(
+                    run_dir / "bench.json", {"command": cmd, "commit": git_commit(), "rate": rate}
+                )
+                resume = (run_dir / "policy.safetensors").exists() and lm.stages(job.method)[-1] != "bc"
+                todo.append((cmd + (["--resume"] if resume else []), run_dir / "train.log"))
+        if remote is not None:
+            import ray
+
+            ray.get([remote.remote(cmd, log) for cmd, log in todo])
+        else:
+            for cmd, log in todo:
+                _run(cmd, log)
+        for job in wave:
+            job.done = True
+        pbar.update(len(wave))
+    pbar.close()
+    return tables
 
 
-def _train_ray(stages: list[list[tuple[str, list[str], Path]]], address: str) -> None:
+def _ray_runner(address: str) -> Any:
     try:
         import ray
     except ImportError as e:
         raise ReconError("--ray-address needs Ray: pip install 'maniskill-recon[distributed]'") from e
     ray.init(address=None if address == "local" else address)
-    remote = ray.remote(num_cpus=2)(_run)  # an A3C run uses two worker processes
-    for stage in stages:
-        ray.get([remote.remote(cmd, log) for _, cmd, log in stage])
+    return ray.remote(num_cpus=2)(_run)  # an A3C run uses two worker processes
 
 
 # -- evaluation ---------------------------------------------------------------------------------
@@ -238,64 +289,73 @@ def per_step_rewards(model: torch.nn.Module, task: Task) -> list[float]:
     return out
 
 
+def run_record(job: Job, runs: Path, suites: dict[str, list[Task]], beam_time: float) -> dict[str, Any]:
+    """A full run's entry of ``learning.json``: its curve, training record and held-out results."""
+    from maniskill_recon.policies.checkpoint import load_checkpoint
+
+    run_dir = runs / job.name
+    summary = json.loads((run_dir / "summary.json").read_text())
+    bench = json.loads((run_dir / "bench.json").read_text())
+    model, meta = load_checkpoint(run_dir / "policy.safetensors")
+    beam = job.method == BEAM_METHOD and job.kind == "full"
+    if lm.stages(job.method)[-1] == "bc":
+        history, env_steps = [dict(summary["bc_eval"], step=0)], 0
+    else:
+        history, env_steps = summary.get("history", []), summary["step"] - summary.get("start_step", 0)
+    label = job.method + (" [Table I]" if job.kind == "tableI" else "")
+    rec = {
+        "method": label,
+        "targets": job.targets,
+        "paper": job.method == lm.PAPER,
+        "seed": job.seed,
+        "rate": bench.get("rate", 0),
+        "rates": lm.rates(lm.stages(job.method)[-1], bench.get("rate", 0)) if env_steps else {},
+        "commit": bench["commit"],
+        "training": meta["extra"].get("training", []),
+        "train_env_steps": env_steps,
+        "train_wall_s": summary.get("wall_s"),
+        "history": history,
+        "steps_to_90": first_step_reaching(history, 0.9),
+        "heldout": evaluate_run(run_dir, suites, beam, beam_time),
+    }
+    if beam or lm.stages(job.method)[-1] == "bc":
+        rec["per_step_reward"] = {
+            t.name: per_step_rewards(model, t) for t in (default_task(), generalisation_task())
+        }
+    return rec
+
+
 # -- the command -----------------------------------------------------------------------------------
 def run_learning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
     set_torch_threads(1)
-    algos = [a for a in args.algos.split(",") if a]
-    if unknown := sorted(set(algos) - set(ALGORITHMS)):
-        raise ReconError(f"unknown algorithm(s) {', '.join(unknown)} (choose from {', '.join(ALGORITHMS)})")
+    methods = [m for m in args.methods.split(",") if m]
+    if unknown := sorted(set(methods) - set(lm.METHODS)):
+        raise ReconError(f"unknown method(s) {', '.join(unknown)} (choose from {', '.join(lm.METHODS)})")
+    targets = [t for t in args.targets.split(",") if t]
+    if unknown := sorted(set(targets) - set(lm.TARGETS)):
+        raise ReconError(f"unknown targets {', '.join(unknown)} (choose from {', '.join(lm.TARGETS)})")
     seeds = [int(s) for s in args.seeds.split(",") if s]
+    budget = lm.BUDGETS["quick" if args.quick else "full"]
+    steps = {"full": args.total_steps or budget.full_steps, "sweep": args.sweep_steps or budget.sweep_steps}
     runs = Path(args.runs_dir)
-    jobs = [("il", "", s) for s in seeds] + [(a, i, s) for a in algos for i in INITS for s in seeds]
-    train_all(jobs, runs, args.total_steps, args.ray_address, args.quick)
-    suites = heldout_suites(per_depth=2 if args.quick else 8, unseen=4 if args.quick else 32)
-    records = []
-    for algo, init, seed in tqdm(jobs, desc="held-out evaluation", unit="run"):
-        run_dir = runs / run_name(algo, init, seed)
-        summary = json.loads((run_dir / "summary.json").read_text())
-        beam = algo == "a3c" and init == "il"
-        heldout = evaluate_run(run_dir, suites, beam, args.beam_time)
-        method = "il" if algo == "il" else (f"il+{algo}" if init == "il" else algo)
-        if algo == "il":  # IL's env steps: the GAIL discriminator's policy roll-outs
-            a = summary["args"]
-            history = [dict(summary["bc_eval"], step=0)]
-            env_steps = a["gail_rounds"] * a["gail_envs"] * a["gail_rollout_steps"]
-        else:
-            history, env_steps = summary.get("history", []), summary["step"] - summary.get("start_step", 0)
-        rec = {
-            "method": method,
-            "algo": algo,
-            "init": init or "-",
-            "seed": seed,
-            "commit": json.loads((run_dir / "bench.json").read_text())["commit"],
-            "train_env_steps": env_steps,
-            "train_wall_s": summary.get("wall_s"),
-            "history": history,
-            "steps_to_90": first_step_reaching(history, 0.9),
-            "heldout": heldout,
-        }
-        if algo == "il":
-            rec["expert_pairs"] = summary.get("expert_pairs")
-        if beam or algo == "il":
-            from maniskill_recon.policies.checkpoint import load_checkpoint
-
-            model, _ = load_checkpoint(run_dir / "policy.safetensors")
-            rec["per_step_reward"] = {
-                t.name: per_step_rewards(model, t) for t in (default_task(), generalisation_task())
-            }
-        records.append(rec)
-    rows = aggregate(records, list(suites))
+    jobs = build_jobs(methods, targets, seeds)
+    tables = train_all(jobs, runs, steps, budget, args.ray_address, args.a3c_gail_reward)
+    suites = heldout_suites(per_depth=budget.per_depth, unseen=budget.reshapes)
+    finals = [j for j in jobs if j.kind != "sweep" and not j.skipped]
+    records = [run_record(j, runs, suites, args.beam_time) for j in tqdm(finals, desc="held-out evaluation")]
+    rows, per_suite = aggregate(records, list(suites))
     for r in rows:
         print(
             "  ".join(
                 f"{k}={r[k]}"
                 for k in (
                     "method",
+                    "targets",
                     "seeds",
-                    "scr16_d2_8_success",
-                    "station16_success",
-                    "unseen16_success",
-                    "steps_to_90",
+                    "unseen16_d2_8_success",
+                    "reshape16_success",
+                    "random32_success",
+                    "train_success",
                 )
             )
         )
@@ -303,22 +363,33 @@ def run_learning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
         return 0
     from maniskill_recon.bench.learning_plots import plot_all
 
-    prov = provenance(argv)
+    sweep = [
+        {
+            "method": m,
+            "targets": t,
+            **row,
+            **lm.rates(lm.stages(m)[-1], row["grid"]),
+            "table_i": row["grid"] == 0,
+        }
+        for (m, t), tab in tables.items()
+        for row in tab
+    ]
     commits = sorted({r["commit"] for r in records})
     notes = NOTES.format(
-        total_steps=args.total_steps, seeds=len(seeds), commits=", ".join(commits), beam_time=args.beam_time
+        full=steps["full"],
+        sweep=steps["sweep"],
+        seeds=len(seeds),
+        commits=", ".join(commits),
+        beam_time=args.beam_time,
     )
     out = Path(args.out_dir)
-    write_tables(
-        out,
-        "learning",
-        "Learning benchmark",
-        prov,
-        COLUMNS,
-        rows,
-        notes,
-        {"runs": records, "suites": {s: [t.name for t in ts] for s, ts in suites.items()}},
-    )
+    extra = {
+        "runs": records,
+        "sweep": sweep,
+        "per_suite": per_suite,
+        "suites": {s: [t.name for t in ts] for s, ts in suites.items()},
+    }
+    write_tables(out, "learning", "Learning benchmark", provenance(argv), COLUMNS, rows, notes, extra)
     figs = plot_all(out / "learning.json", out)
     print(f"wrote {out}/learning.md, .csv, .json and {', '.join(str(f) for f in figs)}")
     return 0

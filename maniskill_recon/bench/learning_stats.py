@@ -1,4 +1,8 @@
-"""The learning table: per-seed metrics of the held-out suites, then mean and 95% interval over seeds."""
+"""The learning table: per-seed metrics of the held-out suites, then mean and 95% interval over seeds.
+
+:func:`aggregate` gives the rows, whose keys are exactly :data:`COLUMNS` (None where a method has no
+such number), and, separately, every suite's own numbers (``per_suite`` in ``learning.json``).
+"""
 
 from __future__ import annotations
 
@@ -7,42 +11,51 @@ import statistics
 from collections.abc import Sequence
 from typing import Any
 
+from maniskill_recon.bench.learning_methods import METHODS, TARGETS
+from maniskill_recon.bench.learning_suites import DEPTHS, DEPTHS32
+
 GROUPS = {  # table column prefix -> suites pooled in it
-    "scr16_d2_8": ("scramble16-d2", "scramble16-d4", "scramble16-d6", "scramble16-d8"),
-    "scr16_d10_16": ("scramble16-d10", "scramble16-d12", "scramble16-d14", "scramble16-d16"),
+    "scr16": tuple(f"scramble16-d{d}" for d in DEPTHS),
+    "unseen16_d2_8": tuple(f"unseen16-d{d}" for d in DEPTHS if d <= 8),
+    "unseen16_d10_16": tuple(f"unseen16-d{d}" for d in DEPTHS if d > 8),
+    "reshape16": ("reshape16",),
     "station16": ("station16",),
-    "unseen16": ("unseen16",),
+    "random32": tuple(f"random32-d{d}" for d in DEPTHS32),
 }
-METHODS = ("il", "a3c", "il+a3c", "il+a3c beam", "ppo", "il+ppo", "sac", "il+sac")
+ROW_METHODS = (*METHODS, "bc+gail+a3c [Table I]", "bc+gail+a3c beam")
 COLUMNS = [
     "method",
+    "targets",
     "seeds",
     "train_env_steps",
     "train_wall_s",
     "steps_to_90",
     "train_success",
-    "scr16_d2_8_success",
-    "scr16_d10_16_success",
-    "scr16_moves_per_lb",
-    "scr16_steps",
-    "station16_success",
-    "station16_moves_per_lb",
-    "unseen16_success",
+    "scr16_success",
+    "unseen16_d2_8_success",
+    "unseen16_d10_16_success",
     "unseen16_moves_per_lb",
+    "reshape16_success",
+    "reshape16_moves_per_lb",
+    "station16_success",
+    "random32_success",
 ]
 NOTES = """\
-Protocol (`maniskill_recon/bench/learning.py`): training on the default spacecraft's target from starts \
-scrambled by 1..16 random moves, {total_steps:,} env steps per RL run, {seeds} seeds per method; `il+X` = X \
-started from the same seed's IL policy. Held-out tasks, each played once, greedy with the legal-action mask \
-(4N step limit): scrambles of the default spacecraft (`scr16`, depths 2-8 and 10-16, 8 tasks per depth), \
-`station16` (the second 16-module structure: its own start plus 4 scrambles of its target per depth) and \
-`unseen16` (32 random 16-module targets). `il+a3c beam`: beam search over the IL + A3C policies' top moves \
-(width 16, top 8, {beam_time} s per task). Cells: mean over seeds ± half-width of the 95% t-interval \
-(no interval with one seed); success in %; moves/LB and steps over the solved tasks. `steps_to_90`: env \
-steps until the greedy evaluation on the training distribution (64 fixed episodes, every budget/10 steps) \
-first reached 90% success, mean over the seeds that reached it (how many in brackets). \
-`train_env_steps` of IL-initialised runs counts the RL steps only; the `il` row's are its GAIL roll-outs. \
-Wall times are for one run on this shared 2-core machine (A3C: 2 worker processes). Runs from commit(s) \
+Protocol (`maniskill_recon/bench/learning.py`, methods and budgets in `learning_methods.py`): `targets` \
+`default16` = trained on the default spacecraft's target from starts scrambled by 1..16 random moves (the \
+paper's set-up); `random` = goal-conditioned on random 8..24-module targets with fresh type names and a \
+depth curriculum. `bc` = behaviour cloning of reversed random walks; `gail` = discriminator (eq. 1, sign \
+corrected) and policy updated in turn on the current policy's trajectories; `X+Y` = Y started from X's \
+policy; `bc+gail+a3c` is the paper's pipeline (Alg. 1). Each method's rates were swept (Table I's, 10x, \
+100x; 1 seed, {sweep:,} env steps) and chosen on `validation16`; `[Table I]` = the paper's pipeline at Table \
+I's rates. {full:,} env steps per RL/GAIL stage, {seeds} seeds. Held-out tasks, each played once, greedy \
+with the legal-action mask (4N step limit): `scr16` scrambles of the default target (depths 2-16), \
+`unseen16` scrambles of unseen random 16-module targets (depths 2-8 and 10-16), `reshape16` random \
+16-module reshapes, `station16` the second structure, `random32` scrambles of 32-module targets (depths \
+4, 8, 16). `beam`: beam search over the paper's pipeline's policies ({beam_time} s per task). Cells: \
+mean over seeds ± half-width of the 95% t-interval (none with one seed); success in %; moves/LB over the \
+solved. `steps_to_90`: env steps until the evaluation on the training distribution first reached 90% \
+(seeds that reached it in brackets). Per-suite numbers: `per_suite` in learning.json. Runs from commit(s) \
 {commits}."""
 
 
@@ -93,45 +106,69 @@ def suite_metrics(result: dict[str, Any], suites: Sequence[str], kind: str) -> d
     }
 
 
-def aggregate(records: list[dict[str, Any]], suites: Sequence[str]) -> list[dict[str, Any]]:
-    """One table row per method (see :data:`COLUMNS`)."""
+def _steps_to_90(recs: list[dict[str, Any]]) -> str | None:
+    if all(not r["train_env_steps"] for r in recs):
+        return None
+    hit = [r["steps_to_90"] for r in recs if r["steps_to_90"] is not None]
+    return f"{statistics.fmean(hit):,.0f} ({len(hit)}/{len(recs)})" if hit else f"not reached (0/{len(recs)})"
+
+
+def aggregate(
+    records: list[dict[str, Any]], suites: Sequence[str]
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """(rows with exactly :data:`COLUMNS`, per-suite rows), one row per method and training targets."""
     groups = {g: tuple(s for s in ss if s in suites) for g, ss in GROUPS.items()}
-    rows = []
-    for method in METHODS:
-        base = method.removesuffix(" beam")
-        kind = "beam" if method.endswith(" beam") else "greedy"
-        recs = [r for r in records if r["method"] == base and kind in next(iter(r["heldout"].values()))]
-        if not recs:
-            continue
-        reached = [r["steps_to_90"] for r in recs]
-        hit = [s for s in reached if s is not None]
-        row: dict[str, Any] = {
-            "method": method,
-            "seeds": len(recs),
-            "train_env_steps": fmt([r["train_env_steps"] for r in recs], 0),
-            "train_wall_s": fmt([r["train_wall_s"] for r in recs], 0),
-            "steps_to_90": None
-            if base == "il"
-            else (
-                f"{statistics.fmean(hit):,.0f} ({len(hit)}/{len(recs)})"
-                if hit
-                else f"not reached (0/{len(recs)})"
-            ),
-            "train_success": fmt(
-                [100 * r["history"][-1]["success_rate"] if r["history"] else None for r in recs]
-            ),
-        }
-        for g, ss in groups.items():
-            if not ss:
+    rows, per_suite = [], []
+    for targets in TARGETS:
+        for method in ROW_METHODS:
+            base = method.removesuffix(" beam")
+            kind = "beam" if method.endswith(" beam") else "greedy"
+            recs = [
+                r
+                for r in records
+                if r["method"] == base
+                and r["targets"] == targets
+                and kind in next(iter(r["heldout"].values()))
+            ]
+            if not recs:
                 continue
-            per_seed = [suite_metrics(r["heldout"], ss, kind) for r in recs]
-            row[f"{g}_success"] = fmt([m["success"] for m in per_seed])
-            row[f"{g}_moves_per_lb"] = fmt([m["moves_per_lb"] for m in per_seed], 3)
-            row[f"{g}_steps"] = fmt([m["steps"] for m in per_seed])
-        scr = groups["scr16_d2_8"] + groups["scr16_d10_16"]
-        if scr:
-            per_seed = [suite_metrics(r["heldout"], scr, kind) for r in recs]
-            row["scr16_moves_per_lb"] = fmt([m["moves_per_lb"] for m in per_seed], 3)
-            row["scr16_steps"] = fmt([m["steps"] for m in per_seed])
-        rows.append(row)
-    return rows
+            row: dict[str, Any] = dict.fromkeys(COLUMNS)
+            row.update(
+                method=method,
+                targets=targets,
+                seeds=len(recs),
+                train_env_steps=fmt([r["train_env_steps"] for r in recs], 0),
+                train_wall_s=fmt([r["train_wall_s"] for r in recs], 0),
+                steps_to_90=_steps_to_90(recs),
+                train_success=fmt(
+                    [100 * r["history"][-1]["success_rate"] if r["history"] else None for r in recs]
+                ),
+            )
+            for g, ss in groups.items():
+                if not ss:
+                    continue
+                per_seed = [suite_metrics(r["heldout"], ss, kind) for r in recs]
+                row[f"{g}_success"] = fmt([m["success"] for m in per_seed])
+                if f"{g}_moves_per_lb" in row:
+                    row[f"{g}_moves_per_lb"] = fmt([m["moves_per_lb"] for m in per_seed], 3)
+            unseen = groups["unseen16_d2_8"] + groups["unseen16_d10_16"]
+            if unseen:
+                row["unseen16_moves_per_lb"] = fmt(
+                    [suite_metrics(r["heldout"], unseen, kind)["moves_per_lb"] for r in recs], 3
+                )
+            for s in suites:
+                per_seed = [suite_metrics(r["heldout"], [s], kind) for r in recs]
+                per_suite.append(
+                    {
+                        "method": method,
+                        "targets": targets,
+                        "suite": s,
+                        "seeds": len(recs),
+                        **{
+                            k: mean_ci([m[k] for m in per_seed])[0]
+                            for k in ("success", "moves_per_lb", "steps")
+                        },
+                    }
+                )
+            rows.append(row)
+    return rows, per_suite

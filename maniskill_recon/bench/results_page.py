@@ -197,9 +197,20 @@ def _render_table(t: Table, page_dir: Path, leaderboard_dir: Path) -> str:
 </section>"""
 
 
+#: the paper's figures (``recon figures``) by file name: their captions on the page
+PAPER_FIGURES = {
+    "fig10_configurations.png": "Fig. 10: the two configurations, initial and target",
+    "fig11_handling_path.png": "Fig. 11: the handling path of one carry (retreat, swing, dock)",
+    "fig12_sequence.png": "Fig. 12: the executed sequence, a snapshot at each move's end",
+}
+
+
 def find_figures(leaderboard_dir: Path) -> list[Path]:
-    """The figures: ``*.png`` of the leaderboard and of its ``videos/`` (not the page's screenshot)."""
-    pngs = sorted(leaderboard_dir.glob("*.png")) + sorted((leaderboard_dir / "videos").glob("*.png"))
+    """The figures: the paper's (``figures/``, written by ``recon figures``) first, then ``*.png``
+    of the leaderboard and of its ``videos/`` (not the page's screenshot)."""
+    pngs = [leaderboard_dir / "figures" / name for name in PAPER_FIGURES]
+    pngs = [p for p in pngs if p.is_file()]
+    pngs += sorted(leaderboard_dir.glob("*.png")) + sorted((leaderboard_dir / "videos").glob("*.png"))
     return [p for p in pngs if p.name != SCREENSHOT_NAME]
 
 
@@ -223,7 +234,8 @@ def render_page(tables: list[Table], leaderboard_dir: Path, page_dir: Path) -> s
         nav.append('<a href="#figures">Figures</a>')
         figs = "".join(
             f'<figure><a href="{_e(_rel(f, page_dir))}"><img loading="lazy" src="{_e(_rel(f, page_dir))}" '
-            f'alt="{_e(f.stem)}"></a><figcaption>{_e(f.name)}</figcaption></figure>'
+            f'alt="{_e(f.stem)}"></a><figcaption>{_e(PAPER_FIGURES.get(f.name, f.name))}</figcaption>'
+            "</figure>"
             for f in figures
         )
         media.append(f'<section id="figures"><h2>Figures</h2><div class="figs">{figs}</div></section>')

@@ -4,20 +4,13 @@
 num_envs=N, vectorization_mode="vector_entry_point", device=...)`` the natively batched torch env.
 """
 
-import gymnasium as gym
-
 from maniskill_recon.envs.batched import BatchedSpacecraftReconfigEnv
 from maniskill_recon.envs.single import SpacecraftReconfigEnv
 from maniskill_recon.envs.task_sources import ScrambleSource, TaskList, TaskSource, as_task_source
+from maniskill_recon.registration import PLANNING_ENV_ID as ENV_ID
+from maniskill_recon.registration import register_all
 
-ENV_ID = "SpacecraftReconfig-v1"
-
-if ENV_ID not in gym.registry:
-    gym.register(
-        id=ENV_ID,
-        entry_point="maniskill_recon.envs.single:SpacecraftReconfigEnv",
-        vector_entry_point="maniskill_recon.envs.batched:BatchedSpacecraftReconfigEnv",
-    )
+register_all()  # also when this package is imported on its own
 
 __all__ = [
     "ENV_ID",

@@ -85,7 +85,8 @@ class BatchedSpacecraftReconfigEnv(gym.vector.VectorEnv):
         if arm_aware and not full_mask:
             raise ReconError("arm_aware needs full_mask=True: what the arm can do depends on the orientation")
         self.arm_aware = arm_aware
-        self.single_observation_space = observation_space(n, arm_aware)
+        # what _obs returns: bool flags (the single env's are int8), move_mask without full_mask
+        self.single_observation_space = observation_space(n, arm_aware, boolean=True, full_mask=full_mask)
         self.single_action_space = gym.spaces.Discrete(num_actions(n))
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.spaces.MultiDiscrete(np.full(num_envs, num_actions(n)))

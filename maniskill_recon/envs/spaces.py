@@ -29,11 +29,21 @@ from maniskill_recon.model.task import Task
 ANY_ORIENTATION = NUM_ORIENTATIONS
 
 
-def observation_space(n: int, arm_aware: bool = False) -> spaces.Dict:
+def observation_space(
+    n: int, arm_aware: bool = False, boolean: bool = False, full_mask: bool = True
+) -> spaces.Dict:
+    """The observation space. ``boolean``: the 0/1 fields (``satisfied``, the masks) as bool
+    arrays, which is what the batched torch env returns (the single env returns int8); without
+    ``full_mask`` the compact ``move_mask`` (N*N*6) replaces ``action_mask``."""
     cells = spaces.Box(low=-n, high=n, shape=(n, 3), dtype=np.int64)
     extra = (
         {"arm_base": spaces.Box(low=-1, high=max(n, 6) - 1, shape=(2,), dtype=np.int64)} if arm_aware else {}
     )
+
+    def flags(size: int) -> spaces.Space:
+        return spaces.Box(low=0, high=1, shape=(size,), dtype=bool) if boolean else spaces.MultiBinary(size)
+
+    masks = {"action_mask": flags(num_actions(n))} if full_mask else {"move_mask": flags(n * n * 6)}
     return spaces.Dict(
         {
             **extra,
@@ -43,8 +53,8 @@ def observation_space(n: int, arm_aware: bool = False) -> spaces.Dict:
             "target_cells": spaces.Box(low=-n, high=n, shape=(n, 3), dtype=np.int64),
             "target_types": spaces.MultiDiscrete(np.full(n, n)),
             "target_orientations": spaces.MultiDiscrete(np.full(n, NUM_ORIENTATIONS + 1)),
-            "satisfied": spaces.MultiBinary(n),
-            "action_mask": spaces.MultiBinary(num_actions(n)),
+            "satisfied": flags(n),
+            **masks,
         }
     )
 

@@ -4,6 +4,10 @@
 - :mod:`.expert`      expert data: reversed random walks as (observation, action) tensors
 - :mod:`.imitation`   behaviour cloning, the GAIL discriminator loss and reward, rollouts, evaluation
 - :mod:`.checkpoint`  atomic safetensors checkpoints with a JSON sidecar
+- :mod:`.gail`        the adversarial imitation loop (Alg. 1's first loop) with an actor-critic step
+- :mod:`.actor_critic` the advantage actor-critic loss A3C and GAIL share
+- :mod:`.curriculum`  the training distribution: one target or random targets, depth curriculum
+- :mod:`.training_record` how a checkpoint was trained (stages in its sidecar)
 """
 
 from maniskill_recon.policies.checkpoint import load_checkpoint, save_checkpoint

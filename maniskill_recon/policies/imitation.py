@@ -19,6 +19,8 @@ where the pair looks like the expert's. The paper's eq. (1) is the same game wit
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -81,7 +83,7 @@ def bc_loss(
 
 def train_bc(
     policy: SequencePolicy,
-    data: ExpertDataset,
+    data: ExpertDataset | Sequence[ExpertDataset],
     steps: int,
     batch_size: int = 128,
     lr: float = 3e-3,
@@ -90,15 +92,18 @@ def train_bc(
 ) -> list[dict[str, float]]:
     """Adam on :func:`bc_loss` for ``steps`` minibatches (shuffled epochs); deterministic for ``seed``.
 
-    Returns the per-step stats.
+    Several data sets (one per module count: a batch holds one size) are visited in turn, one
+    minibatch each. Returns the per-step stats.
     """
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(policy.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))  # settle at the end
     history: list[dict[str, float]] = []
     policy.train()
+    sets = [data] if isinstance(data, ExpertDataset) else list(data)
     while len(history) < steps:
-        for obs, actions in data.batches(batch_size, gen):
+        epoch = zip(*(d.batches(batch_size, gen) for d in sets), strict=False)
+        for obs, actions in (pair for batches in epoch for pair in batches):
             loss, stats = bc_loss(policy, obs, actions, merge_aliases)
             opt.zero_grad()
             loss.backward()

@@ -110,6 +110,7 @@ class Rollout:
     dones: torch.Tensor  # (T, B) float: the episode ended at this step (terminated or truncated)
     last_obs: ObsBatch  # the observation after the last step (continue from it)
     episodes: list[dict[str, float]]  # finished episodes: return, length, success
+    boot: torch.Tensor  # (T, B) the gamma V(final) part of ``rewards`` (0 where not truncated)
 
 
 def collect_rollout(
@@ -126,7 +127,7 @@ def collect_rollout(
     """Sample ``steps`` steps of ``policy`` (no gradient); ``value_net`` (default ``policy``) gives the
     values and the bootstrap of truncated episodes (A3C passes its target network)."""
     value_net = value_net or policy
-    parts, acts, logps, vals, rews, dones = [], [], [], [], [], []
+    parts, acts, logps, vals, rews, dones, boots = [], [], [], [], [], [], []
     with torch.no_grad():
         for _ in range(steps):
             out = policy(obs)
@@ -140,10 +141,13 @@ def collect_rollout(
             reward = reward.clone()
             if reward_fn is not None:
                 reward += reward_fn(obs, a)
+            boot = torch.zeros_like(reward)
             if truncated.any():  # bootstrap a cut-off episode from its last observation
                 final = dict(info["final_obs"])
                 final["move_mask"] = torch.ones(env.num_envs, env.n * env.n * 6, dtype=torch.bool)
-                reward += gamma * truncated.float() * value_net(final).value
+                boot = gamma * truncated.float() * value_net(final).value
+                reward += boot
+            boots.append(boot)
             done = terminated | truncated
             if tracker is not None:
                 tracker.update(reward, done, terminated)
@@ -160,6 +164,7 @@ def collect_rollout(
         torch.stack(dones),
         obs,
         episodes,
+        torch.stack(boots),
     )
 
 

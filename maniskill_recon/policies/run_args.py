@@ -36,6 +36,24 @@ class RunArgs:
     """greedy evaluation episodes (fixed seed, same tasks every time)"""
     track: bool = True
     """write TensorBoard logs"""
+    targets: str = "task"
+    """training targets: 'task' (scrambles of --task's target) or 'random' (random targets, --sizes)"""
+    sizes: str = "8,12,16,20,24"
+    """module counts of the random targets (with --targets random), one batched env each"""
+    curriculum: float = 0.0
+    """fraction of the budget over which the deepest scramble grows from scramble_min to scramble_max"""
+    reshape_p: float = 0.0
+    """share of random-target tasks that are random reshapes instead of scrambles"""
+    bank_size: int = 128
+    """random-target tasks per env bank (new targets at every refresh)"""
+    refresh_interval: int = 20
+    """updates of a module count between two banks of new random targets"""
+    exclude_heldout: bool = True
+    """never train on a target of the benchmark's held-out or validation suites (random targets)"""
+    walk_min: int = 1
+    """shortest expert walk (step size f)"""
+    walk_max: int = 16
+    """longest expert walk (step size f; capped by the current scramble depth)"""
 
 
 @dataclass

@@ -70,13 +70,15 @@ class Walker5(BaseAgent):
     foot_b: Link
 
     @property
-    def _controller_configs(self) -> dict[str, PDJointPosControllerConfig]:
+    def _controller_configs(self) -> dict[str, dict[str, PDJointPosControllerConfig]]:
+        # One named controller ("arm") per mode: ManiSkill then combines them, and its tools
+        # (replay_trajectory's conversion to pd_joint_delta_pos) look the arm up by that name.
         common = dict(
             stiffness=self.arm_stiffness,
             damping=self.arm_damping,
             force_limit=self.arm_force_limit,
         )
-        return dict(
+        modes = dict(
             pd_joint_delta_pos=PDJointPosControllerConfig(
                 list(self.arm_joint_names),
                 lower=-self.MAX_DELTA_RAD,
@@ -98,6 +100,7 @@ class Walker5(BaseAgent):
                 **common,
             ),
         )
+        return {mode: dict(arm=config) for mode, config in modes.items()}
 
     def _after_init(self) -> None:
         # Handles on the two docking feet (their link frames are the kinematics' foot frames).

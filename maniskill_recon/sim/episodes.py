@@ -27,6 +27,7 @@ from maniskill_recon.motion.handling import DOCK_WINDOW_M, PLATE_CORNERS, Handli
 from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M
 from maniskill_recon.motion.trajectory import _sample_times, quintic, quintic_eval
 from maniskill_recon.motion.walking import ArmState, Run, Swing, WalkError
+from maniskill_recon.render.recorder import Recorder
 from maniskill_recon.sim.bus import BusTracker
 from maniskill_recon.sim.handling_env import SpacecraftHandlingEnv
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
@@ -35,8 +36,6 @@ ENV_ID, WALK_ENV_ID = "SpacecraftHandling-v1", "SpacecraftWalkStep-v1"
 #: A tracked motion fails its move when foot_b leaves its planned path by more than the planner's
 #: clearance (the margin every planned path keeps from the structure).
 PATH_TOL_MM = PLANNING_CLEARANCE_M * 1e3
-#: Render every this many control steps (20 Hz -> 4 video frames per simulated second).
-VIDEO_EVERY = 5
 
 
 def module_under(config: Configuration, face: np.ndarray) -> str | None:
@@ -51,11 +50,16 @@ Context = Callable[[Any], tuple[str | None, bool, dict[str, set[str]]]]
 
 
 def track(
-    env: gym.Env, targets: np.ndarray, frames: list | None, context: Context, until_success: bool = True
+    env: gym.Env,
+    targets: np.ndarray,
+    recorder: Recorder | None,
+    context: Context,
+    until_success: bool = True,
 ) -> dict[str, Any]:
     """Send ``targets`` (``pd_joint_pos_vel`` rows) until they end (or, ``until_success``, the
     episode terminates); measure joint tracking, foot_b's deviation from its planned path (the
-    forward kinematics of the targets), every contact by class and foot_b's path length."""
+    forward kinematics of the targets), every contact by class and foot_b's path length.
+    ``recorder`` (optional) is told of every step (it keeps the states a video needs)."""
     u = env.unwrapped
     track = deviation = foot_path = 0.0
     tally = contacts.new_tally()
@@ -82,8 +86,8 @@ def track(
         foot_path, foot = foot_path + float(np.linalg.norm(p - foot)), p
         if momentum is not None:
             momentum.add(*u.momentum())
-        if frames is not None and steps % VIDEO_EVERY == 1:
-            frames.append(np.asarray(env.render()[0].cpu().numpy(), dtype=np.uint8))
+        if recorder is not None:
+            recorder.step(u)
         if until_success and bool(terminated[0]):
             break
     bus = dict(
@@ -233,13 +237,15 @@ def connected(q0: np.ndarray, targets: np.ndarray, dt: float) -> np.ndarray:
     return np.vstack([np.hstack([q, qd]), targets])
 
 
-def make_env(env_id: str, frames: list | None, **kwargs: Any) -> gym.Env:
+def make_env(env_id: str, render: bool | None = None, **kwargs: Any) -> gym.Env:
+    """An episode's env; ``render``: with ManiSkill's own render camera (an execution's video is
+    drawn from recorded states instead: :mod:`maniskill_recon.render`)."""
     return gym.make(
         env_id,
         robot_init_qpos_noise=0.0,  # the perturbation is applied (and planned from) here
         control_mode="pd_joint_pos_vel",
         obs_mode="none",
-        render_mode="rgb_array" if frames is not None else None,
+        render_mode="rgb_array" if render else None,
         render_backend="cpu",
         **kwargs,
     )
@@ -249,7 +255,7 @@ def run_carry(
     task: Task,
     config: Configuration,
     setup: HandlingSetup,
-    frames: list | None,
+    recorder: Recorder | None = None,
     perturb: Perturbation = _NO_NOISE,
     state: ArmState | None = None,
     poses: dict[int, np.ndarray] | None = None,
@@ -274,19 +280,21 @@ def run_carry(
         n = len(targets) - len(setup.joint_targets(dt)) + setup.latch_step(dt)
         grasp = setup.grasp_frames[setup.roll]
         env = make_env(
-            WALK_ENV_ID, frames, task=sub, base_pose=setup.base_pose, init_qpos=q0, init_qvel=qd0,
+            WALK_ENV_ID, None, task=sub, base_pose=setup.base_pose, init_qpos=q0, init_qvel=qd0,
             foothold=grasp, dock=True, module_poses=poses, **bus.env_kwargs(),
         )  # fmt: skip
         try:
             u = env.unwrapped
             env.reset(seed=seed)
+            if recorder is not None:
+                recorder.begin(u, "carry", bus.pose)
 
             def on_face(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
                 p = env_u.in_bus(env_u.agent.foot_b.pose).p[0].numpy()
                 near = {carried} if float(np.linalg.norm(p - grasp[:3, 3])) <= DOCK_WINDOW_M else set()
                 return None, False, {**feet, "foot_b": near}
 
-            approach = track(env, targets[:n], frames, on_face, until_success=False)
+            approach = track(env, targets[:n], recorder, on_face, until_success=False)
             F = u.in_bus(u.agent.foot_b.pose).to_transformation_matrix()[0].numpy().astype(float)
         finally:
             env.close()
@@ -298,13 +306,15 @@ def run_carry(
             approach["latch_error"] = f"foot_b {off * 1e3:.2f} mm off the grasp face at the latch"
         q0, qd0, targets = approach["q_end"], approach["qd_end"], targets[n:]
     env = make_env(
-        ENV_ID, frames, task=sub, setup=setup, base_pose=setup.base_pose, init_qpos=q0, init_qvel=qd0,
+        ENV_ID, None, task=sub, setup=setup, base_pose=setup.base_pose, init_qpos=q0, init_qvel=qd0,
         module_poses=poses, **(dict(bus.env_kwargs(), held=held) if bus.free else {}),
     )  # fmt: skip
     try:
         u = env.unwrapped
         env.reset(seed=seed)
         assert (u.setup.base, u.setup.grasp_face, u.setup.roll) == (setup.base, setup.grasp_face, setup.roll)
+        if recorder is not None:
+            recorder.begin(u, "carry", bus.pose)
         # the module's start (on a free bus held already: where it was in the bus) and its goal
         start = M[:3, 3] if approach is not None else u.in_bus(u.carried.pose).p[0].numpy().astype(float)
         ends = (start, setup.goal_pose[:3, 3])
@@ -314,7 +324,7 @@ def run_carry(
             # on the retreat or dock line (a slide along the neighbours' faces), with the window
             return carried, min(float(np.linalg.norm(p - e)) for e in ends) <= L + DOCK_WINDOW_M, feet
 
-        res = track(env, targets, frames, context)
+        res = track(env, targets, recorder, context)
         info = res.pop("info")
         res.pop("steps")
         poses_end = u.structure_poses()
@@ -361,7 +371,7 @@ def _joined(first: dict[str, Any], second: dict[str, Any]) -> dict[str, Any]:
 def swing_runner(
     task: Task,
     config: Configuration,
-    frames: list | None,
+    recorder: Recorder | None = None,
     perturb: Perturbation = _NO_NOISE,
     poses: dict[int, np.ndarray] | None = None,
     bus: BusTracker | None = None,
@@ -383,7 +393,7 @@ def swing_runner(
         q0, seed = perturb.start(state.q, outside)
         env = make_env(
             WALK_ENV_ID,
-            frames,
+            None,
             task=Task(task.name, config, task.target),
             base_pose=root,
             init_qpos=q0,
@@ -396,6 +406,8 @@ def swing_runner(
         try:
             u = env.unwrapped
             env.reset(seed=seed)
+            if recorder is not None:
+                recorder.begin(u, "walk", tracker.pose)
             start = root @ fk(state.q)
             stand, lift_from = module_under(config, root), module_under(config, start)
             land_on = module_under(config, target) if dock else None
@@ -411,7 +423,7 @@ def swing_runner(
 
             # the whole swing and its settling; the next episode starts from the state it ends in
             dt = 1.0 / u.CONTROL_FREQ
-            res = track(env, connected(q0, swing.targets(dt), dt), frames, context, until_success=False)
+            res = track(env, connected(q0, swing.targets(dt), dt), recorder, context, until_success=False)
         finally:
             env.close()
         tracker.advance(res)
@@ -429,6 +441,8 @@ def swing_runner(
                 f"foot_b ended {res['foot_pos_error_m'] * 1e3:.2f} mm, "
                 f"{res['foot_angle_error_deg']:.2f} deg off its {'foothold' if dock else 'carry start'}"
             )
+        if recorder is not None:
+            recorder.end(landed=dock)
         return res
 
     return run

@@ -46,6 +46,7 @@ the simulation left it). The report JSON is written atomically.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import math
 import os
@@ -81,9 +82,10 @@ from maniskill_recon.motion.walking import (
     plan_swing,
     walk,
 )
+from maniskill_recon.render.recorder import Recorder, save_samples
+from maniskill_recon.render.video import MAX_SECONDS, write_video
 from maniskill_recon.sim.bus import BusTracker
 from maniskill_recon.sim.episodes import (
-    VIDEO_EVERY,
     Perturbation,
     motion_error,
     run_carry,
@@ -315,23 +317,6 @@ def _spread(values: list[float]) -> dict[str, float | None]:
     return dict(median=float(np.median(values)), max=float(np.max(values)))
 
 
-def _write_video(path: str | os.PathLike[str], frames: list[np.ndarray]) -> None:
-    import imageio.v2 as imageio
-
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    # Written next to the target and renamed, like the report: no half-written video is left.
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=p.suffix or ".mp4", dir=p.parent)
-    os.close(fd)
-    try:
-        imageio.mimwrite(tmp, frames, fps=20 // VIDEO_EVERY * 2, macro_block_size=1)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a video is for sharing
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def execute_plan(
     task: Task,
     plan: Plan,
@@ -343,6 +328,8 @@ def execute_plan(
     time_limit: float | None = None,
     progress: bool = False,
     bus: str = "fixed",
+    video_seconds: float = MAX_SECONDS,
+    recorder: Recorder | None = None,
 ) -> dict[str, Any]:
     """Execute ``plan`` move by move (see the module docstring) and return the report dict.
 
@@ -351,13 +338,19 @@ def execute_plan(
 
     ``report["success"]``: every move executed and every target module within 2 mm and 0.5 deg of
     its lattice pose. On the first failing move the run stops: ``failed_move``/``reason`` say which
-    and why, ``moves[-1]`` holds it. ``video``: an mp4 of what is simulated (optional, slow).
+    and why, ``moves[-1]`` holds it. ``video``: an mp4 of what is simulated (optional), drawn
+    after the run from the states recorded during it (:mod:`maniskill_recon.render.video`: one
+    fixed camera, at most ``video_seconds`` of playback); ``report["video"]`` describes it, and
+    the recorded states are kept beside it (``.states.npz``: ``recon figures --states``).
+    ``recorder``: where those states go (a video needs none given; the figures pass their own).
     ``walking="physical"`` (the default) simulates every swing; ``"kinematic"`` plans the walks but
     does not simulate them (the carries always are). The report says which.
 
     ``time_limit`` (wall seconds): the run stops there, in a move or before one, with that
     reason; Ctrl-C stops the run too: either way the report and the video are written up to
-    there (``report["interrupted"]`` for Ctrl-C). ``progress``: a progress bar over the moves.
+    there (``report["interrupted"]`` for Ctrl-C; a Ctrl-C while the video renders closes it with
+    the frames done, ``report["video"]["complete"]`` False). ``progress``: progress bars over the
+    moves and the video's frames.
 
     ``bus="free"``: the structure floats free (:mod:`maniskill_recon.sim.bus`); every error is
     measured in its frame, and each move reports how far it moved the bus (``bus_drift_mm`` of
@@ -385,6 +378,8 @@ def execute_plan(
             time_limit,
             progress,
             BusTracker(bus, centroid=np.asarray(task.initial.cells, dtype=float).mean(axis=0) * L),
+            video_seconds,
+            recorder,
         )
     finally:
         gc.unfreeze()
@@ -400,6 +395,8 @@ def _execute_plan(
     time_limit: float | None = None,
     progress: bool = False,
     tracker: BusTracker | None = None,
+    video_seconds: float = MAX_SECONDS,
+    recorder: Recorder | None = None,
 ) -> dict[str, Any]:
     tracker = tracker or BusTracker()
     os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="xdg_"))  # SAPIEN wants one
@@ -408,7 +405,8 @@ def _execute_plan(
         mid: pose_matrix(c, o)
         for mid, c, o in zip(config.ids, config.cells, config.orientations, strict=True)
     }
-    frames: list[np.ndarray] | None = [] if video is not None else None
+    if recorder is None and video is not None:
+        recorder = Recorder(task)
     base: int | None = None
     state: ArmState | None = None  # the arm as the last episode left it (None: not yet placed)
     moves: list[dict[str, Any]] = []
@@ -434,6 +432,7 @@ def _execute_plan(
                 failed = (n, f"time limit: {time_limit:g} s reached before move {n}")
                 row["reason"] = failed[1]
                 break
+            bar.set_postfix_str(f"move {n + 1}: planning")
             smap = SurfaceMap.build(config) if base is not None else None
             ok, reason, det = executable(config, move, base, smap)
             if not ok:
@@ -442,9 +441,12 @@ def _execute_plan(
             setup: HandlingSetup = det["setup"]
             row.update(base=list(setup.base), grasp_face=setup.grasp_face, roll=setup.roll)
             walk_stats = new_stats(det["walk"])
+            if recorder is not None:
+                recorder.start_move(n, len(plan.moves), config, move, carries_done=n)
             start_state = None  # kinematic walking: the carry starts at rest at its planned start
             if state is not None and smap is not None:
-                run = swing_runner(task, config, frames, perturb, poses, tracker) if physical else None
+                bar.set_postfix_str(f"move {n + 1}: walking")
+                run = swing_runner(task, config, recorder, perturb, poses, tracker) if physical else None
                 carries = list(islice(ORACLE.setups(config, move, setup.base), FINISH_OPTIONS))
                 finish = partial(_reaches_a_carry, carries, np.asarray(config.cells, dtype=float) * L)
                 try:
@@ -459,7 +461,8 @@ def _execute_plan(
                     break
             _summarise_walk(walk_stats)
             row["walk"] = walk_stats
-            res = run_carry(task, config, setup, frames, perturb, start_state, poses, tracker)
+            bar.set_postfix_str(f"move {n + 1}: carrying")
+            res = run_carry(task, config, setup, recorder, perturb, start_state, poses, tracker)
             row.update({k: v for k, v in res.items() if k not in ("poses", "q_end", "qd_end", "docked")})
             row["wall_time_s"] = time.perf_counter() - t0
             for mid, T in zip(config.ids, res["poses"], strict=True):
@@ -476,6 +479,8 @@ def _execute_plan(
                 failed, row["reason"] = (n, reason), reason
                 break
             row.update(success=True, reason="ok")
+            if recorder is not None:
+                recorder.end(carried=True)
             bar.update()
             config, base = config.apply(move), det["base_node"]
             measured = state is not None and state.measured  # the root a walk left a hair off its face
@@ -544,8 +549,14 @@ def _execute_plan(
             walking_max_foot_error_mm=max((w["max_foot_error_mm"] for w in walks), default=0.0),
         ),
     )
-    if video is not None and frames:
-        _write_video(video, frames)
+    if recorder is not None:
+        recorder.finish()
+    if video is not None and recorder is not None and recorder.samples:
+        # the states first: a video stopped while it renders can be rendered again from them
+        states = Path(video).with_suffix(".states.npz")
+        save_samples(states, task, recorder.samples)
+        info = write_video(video, recorder, out["walking"], max_seconds=video_seconds, progress=progress)
+        out["video"] = dict(dataclasses.asdict(info), states=str(states))
     if report is not None:
         write_json_atomic(report, out)
     return out

@@ -3,28 +3,40 @@
 The structure, the arm's mounting, collision groups and cameras come from
 :class:`~maniskill_recon.sim.structure_env.SpacecraftStructureEnv` (lattice and face frames there).
 
-The geometric set-up of the episode (where the arm stands, which face of the module it grasps, the
-joint path) is solved once, in numpy, by :func:`plan_handling` (answered by the memoised oracle);
-the environment only simulates it.
+The geometric set-up of an episode (where the arm stands, which face of the module it grasps, the
+joint path) is solved in numpy by the memoised oracle (:func:`plan_handling`'s answers): drawn per
+reset by :class:`~maniskill_recon.sim.randomization.HandlingSampler`, or given once (a fixed
+episode); the environment only simulates it. Its full state: :mod:`.handling_state`; its reward:
+:mod:`.reward`.
 """
 
 from __future__ import annotations
 
+import functools
 import math
-import os
 from typing import Any
 
 import numpy as np
 import sapien
 import torch
-from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Pose
 
+from maniskill_recon import contacts
+from maniskill_recon.kinematics import fk
+from maniskill_recon.kinematics.constants import ARM_LENGTH_M
 from maniskill_recon.model import Move, Task
 from maniskill_recon.motion import joint_positions
-from maniskill_recon.motion.handling import HandlingSetup, L
+from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.oracle import ORACLE
-from maniskill_recon.sim.structure_env import SpacecraftStructureEnv, quat_angle, raw_pose
+from maniskill_recon.sim import reward as rewards
+from maniskill_recon.sim.handling_state import LatchState
+from maniskill_recon.sim.randomization import HandlingSampler, TaskSpec, task_source
+from maniskill_recon.sim.structure_env import (
+    SpacecraftStructureEnv,
+    module_under_face,
+    quat_angle,
+    raw_pose,
+)
 from maniskill_recon.sim.task_setup import best_first_move, resolve_task
 
 
@@ -45,37 +57,48 @@ def compose_raw_poses(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.cat([p, q], -1)
 
 
-@register_env("SpacecraftHandling-v1", max_episode_steps=1000)
-class SpacecraftHandlingEnv(SpacecraftStructureEnv):
+class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
     """
     **Task Description:**
-    A modular spacecraft (0.5 m cube modules on an integer lattice, from a recon-task/1 file;
-    default: the bundled 16-module ``default16``) floats in zero gravity. The walker5 arm stands
-    with foot_a docked on a free face of it. It must dock foot_b on the grasp face of one module,
-    carry the module out of its cell and dock it at the destination of one high-level ``Move``
-    (default: the first move of the ``best`` plan). The structure's modules are kinematic (rigid,
-    world-fixed). On the CPU backend the carried module is a dynamic rigid body of its type's mass
-    and inertia (``assets/modules/module_masses.json``): kinematic, as part of the structure, until
-    foot_b is on its grasp face (within ``DYNAMIC_LATCH_POS_TOL`` / ``LATCH_ANGLE_TOL``, any of its
-    4 rolls); then a stiff spring drive latches it to foot_b at the relative pose measured at that
-    moment, and the arm's PD controllers carry it. Once it rests within the success tolerance of
-    its target, the docking error is recorded (``dock_pos_error`` / ``dock_angle_error``) and the
+    A modular spacecraft (0.5 m cube modules on an integer lattice) floats in zero gravity. The
+    walker5 arm stands with foot_a docked on a free face of it. It must dock foot_b on the grasp
+    face of one module, carry the module out of its cell and dock it at the destination of one
+    high-level ``Move``. The structure's modules are kinematic (rigid, world-fixed). On the CPU
+    backend the carried module is a dynamic rigid body of its type's mass and inertia
+    (``assets/modules/module_masses.json``): kinematic, as part of the structure, until foot_b is
+    on its grasp face (within ``DYNAMIC_LATCH_POS_TOL`` / ``LATCH_ANGLE_TOL``, any of its 4 rolls);
+    then a stiff spring drive latches it to foot_b at the relative pose measured at that moment,
+    and the arm's PD controllers carry it. Once it rests within the success tolerance of its
+    target, the docking error is recorded (``dock_pos_error`` / ``dock_angle_error``) and the
     module is fixed to the structure where it is (kinematic again, no snap). Its collision box is
     ``CARRIED_SHAPE_INSET_M`` smaller than the lattice cube and frictionless (play between flush
-    neighbours). On ``physx_cuda`` no drive can be created after initialisation, so there the module
-    is attached kinematically (set to foot_b's pose every substep) and snapped onto its target at
-    the release. Collision groups: ``SpacecraftStructureEnv``. The latch state is not part of
-    ``get_state()``. ``env.setup.joint_targets(dt)`` is a scripted
-    solution (use it with ``control_mode="pd_joint_pos_vel"`` and ``velocities=True`` for the
-    closest tracking; the agent's default mode is ``pd_joint_delta_pos``).
+    neighbours). On ``physx_cuda`` no drive can be created after initialisation, so there the
+    module is attached kinematically (set to foot_b's pose every substep) and snapped onto its
+    target at the release. Collision groups: ``SpacecraftStructureEnv``.
+    ``env.unwrapped.scripted_actions()`` is the scripted solution of the episode (the handling
+    path of ``env.unwrapped.setup``, in the env's control mode).
 
-    **Randomizations:**
+    **Randomizations** (``task``: a task spec of :mod:`maniskill_recon.sim.randomization`,
+    default ``default16``; every reset, from its episode seed):
+    - a structure of the task source (a task, a list, a folder, scrambles, random structures);
+    - a random legal move the executable-planning oracle can carry out, and one of up to
+      ``max_bases`` (default 2) arm bases it can do it from (the oracle's first ones);
     - the arm starts at the handling path's retreat pose P1 (foot_b ``L`` out from the grasp
       face) plus Gaussian joint noise of std ``robot_init_qpos_noise`` (default 0.02 rad).
+    A fixed episode instead (``move``, ``base_face``, ``setup``, ``base_pose``, ``init_qpos``,
+    ``module_poses`` or ``bus="free"`` given: what the plan executor builds) is the same at every
+    reset. A new structure or carried module reconfigures the scene (a full reset); a partial
+    reset draws a move of the loaded scene's carried module.
 
     **Success Conditions:**
     - the arm brought the carried module to rest within 2 mm (position) and 0.5 deg (rotation)
       of its target pose (measured before the module is fixed to the structure).
+
+    **Fail Conditions** (randomised episodes, or ``check_fail=True``; CPU contacts of the last
+    substep): an unexpected contact (:mod:`maniskill_recon.contacts`: an arm link on the
+    structure or on itself, a foot on a module it does not stand on, the carried module on the
+    structure away from its start and target cells), a joint at its limit, or the carried module
+    farther from the base than the arm can hold it.
 
     **Backends:** ``sim_backend="physx_cpu"`` is the default. On ``physx_cuda`` (several envs)
     all bodies must exist before GPU initialisation: the modules, the goal marker and the arm are
@@ -101,13 +124,13 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
     #: The carried module counts as at rest (ready for the latch to the structure) below these.
     REST_SPEED = 2e-3
     REST_ANGULAR_SPEED = 0.01
-    MAX_REWARD = 4.0
+    MAX_REWARD = rewards.HANDLING_MAX_REWARD
 
     def __init__(
         self,
         *args: Any,
         robot_uids: str = "walker5",
-        task: Task | str | os.PathLike[str] | None = None,
+        task: TaskSpec | Task = None,
         move: Move | dict | None = None,
         base_face: tuple[int, int] | None = None,
         base_pose: np.ndarray | None = None,
@@ -115,8 +138,33 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         setup: HandlingSetup | None = None,
         held: np.ndarray | None = None,
         robot_init_qpos_noise: float = 0.02,
+        max_bases: int = 2,
+        check_fail: bool | None = None,
         **kwargs: Any,
     ) -> None:
+        fixed = any(v is not None for v in (move, base_face, base_pose, init_qpos, setup, held))
+        fixed |= kwargs.get("bus", "fixed") == "free" or bool(kwargs.get("module_poses"))
+        self.check_fail = (not fixed) if check_fail is None else check_fail
+        self._explicit_qpos = None if init_qpos is None else np.asarray(init_qpos, dtype=float)
+        if fixed:
+            self._fixed_setup(task, move, base_face, base_pose, setup, held, kwargs.get("bus", "fixed"))
+        else:
+            self.sampler = HandlingSampler(task_source(task), max_bases)
+        # drives cannot be created after GPU initialisation: the GPU path attaches kinematically
+        self.dynamic_payload = kwargs.get("sim_backend", "physx_cpu") in ("physx_cpu", "cpu")
+        super().__init__(*args, robot_uids=robot_uids, robot_init_qpos_noise=robot_init_qpos_noise, **kwargs)
+
+    def _fixed_setup(
+        self,
+        task: Any,
+        move: Move | dict | None,
+        base_face: tuple[int, int] | None,
+        base_pose: np.ndarray | None,
+        setup: HandlingSetup | None,
+        held: np.ndarray | None,
+        bus: str,
+    ) -> None:
+        """The one episode of a fixed env (every reset the same)."""
         self.task = resolve_task(task)
         if setup is not None:  # a carry chosen by the caller (one of ORACLE.setups)
             move = setup.move
@@ -124,71 +172,134 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
             move = best_first_move(self.task)
         elif isinstance(move, dict):
             move = Move.from_dict(move)
-        self.setup = ORACLE.plan(self.task.initial, move, base_face) if setup is None else setup
+        chosen = ORACLE.plan(self.task.initial, move, base_face) if setup is None else setup
         if base_pose is not None:  # foot_a where a walk really left it, a hair off the face
-            self.setup = self.setup.rebased(base_pose)
-        free = kwargs.get("bus", "fixed") == "free"
-        if free:  # the carry starts latched: the module welded to foot_b (ideally, by default)
-            self.held = (
-                self.setup.module_in_foot[self.setup.roll] if held is None else np.asarray(held, dtype=float)
-            )
-        start = self.setup.path.q_key[0] if free else self.setup.init_qpos
-        self.init_qpos = start if init_qpos is None else np.asarray(init_qpos, dtype=float)
-        self.base_pose, self.carried_index = self.setup.base_pose, self.setup.module_index
-        # drives cannot be created after GPU initialisation: the GPU path attaches kinematically
-        self.dynamic_payload = kwargs.get("sim_backend", "physx_cpu") in ("physx_cpu", "cpu")
-        super().__init__(*args, robot_uids=robot_uids, robot_init_qpos_noise=robot_init_qpos_noise, **kwargs)
+            chosen = chosen.rebased(base_pose)
+        if bus == "free":  # the carry starts latched: the module welded to foot_b (ideally, by default)
+            self.held = chosen.module_in_foot[chosen.roll] if held is None else np.asarray(held, dtype=float)
+        self._use_scene_episode((self.task, chosen))
+
+    # -- episodes ---------------------------------------------------------------------------------
+    def _draw(self, rng: np.random.Generator, scene: Any) -> tuple[Task, HandlingSetup]:
+        if scene is None:
+            return self.sampler.sample(rng)
+        return self.sampler.sample(rng, task=scene[0], module=scene[1].move.module)
+
+    def _scene_key(self, episode: tuple[Task, HandlingSetup]) -> Any:
+        task, setup = episode
+        return task.initial, setup.module_index
+
+    def _use_scene_episode(self, episode: tuple[Task, HandlingSetup]) -> None:
+        self.task, setup = episode
+        self._scene_setup = setup
+        self.base_pose, self.carried_index = setup.base_pose, setup.module_index
+
+    @property
+    def setup(self) -> HandlingSetup:
+        """The carry env 0 runs now (its scripted solution: :meth:`scripted_actions`)."""
+        return self._episodes.get(0, (None, self._scene_setup))[1]
+
+    def _start_qpos(self, setup: HandlingSetup) -> np.ndarray:
+        if self._explicit_qpos is not None:
+            return self._explicit_qpos
+        return setup.path.q_key[0] if self.free_bus else setup.init_qpos
+
+    @property
+    def init_qpos(self) -> np.ndarray:
+        """Env 0's start posture (before the noise)."""
+        return self._start_qpos(self.setup)
+
+    def scripted_actions(self, env: int = 0) -> np.ndarray:
+        """The scripted solution of env ``env``'s episode, one action a row, for the control mode
+        (``pd_joint_pos`` targets, ``pd_joint_pos_vel`` targets and velocities; the closest
+        tracking is ``pd_joint_pos_vel``)."""
+        setup = self._episodes.get(env, (None, self._scene_setup))[1]
+        mode = self.control_mode
+        if mode not in ("pd_joint_pos", "pd_joint_pos_vel"):
+            raise ValueError(f"the scripted solution is given in pd_joint_pos(_vel), not {mode!r}")
+        return setup.joint_targets(1.0 / self.CONTROL_FREQ, velocities=mode == "pd_joint_pos_vel").astype(
+            np.float32
+        )
 
     def _view_points(self) -> np.ndarray:
-        s = self.setup
+        s = self._scene_setup
         joints = joint_positions(s.path.q_key).reshape(-1, 3) @ s.base_pose[:3, :3].T + s.base_pose[:3, 3]
         return np.vstack([s.goal_pose[None, :3, 3], joints])
 
     # -- loading ------------------------------------------------------------------------------
     def _load_scene(self, options: dict) -> None:
         self._build_modules()
-        held = self.modules[self.setup.module_index] is None  # a link of the arm (free bus)
-        name = f"module_{self.setup.move.module}"
-        self.carried = self.agent.robot.links_map[name] if held else self.modules[self.setup.module_index]
-        s = self.setup
+        held = self.modules[self.carried_index] is None  # a link of the arm (free bus)
+        s = self._scene_setup
+        name = f"module_{s.move.module}"
+        self.carried = self.agent.robot.links_map[name] if held else self.modules[self.carried_index]
         self.goal_marker = self._ghost("goal_marker", [L / 2 * 1.01] * 3, s.goal_pose, (0.1, 0.9, 0.2, 0.3))
-        self._goal = self._tensor(raw_pose(s.goal_pose))
-        self._grasp_pos = self._tensor(s.grasp_frames[0, :3, 3])
-        self._grasp_rot = self._tensor(s.grasp_frames[:, :3, :3])  # (4 rolls, 3, 3)
-        self._module_in_foot = self._tensor(np.stack([raw_pose(T) for T in s.module_in_foot]))
-        self._grasped = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        b = self.num_envs
+        z = functools.partial(torch.zeros, device=self.device)
+        self._goal, self._base_raw, self._latch_pose = z(b, 7), z(b, 7), z(b, 7)
+        self._grasp_pos, self._grasp_q, self._module_in_foot = z(b, 3), z(b, 4, 4), z(b, 4, 7)
+        self._scales = {k: z(b) for k in ("reach_d0", "reach_a0", "carry_d0", "carry_a0")}
+        self._grasped = z(b, dtype=torch.bool)
         self._docked = torch.zeros_like(self._grasped)
-        self._dock_pos_err = torch.full((self.num_envs,), torch.nan, device=self.device)
+        self._dock_pos_err = torch.full((b,), torch.nan, device=self.device)
         self._dock_ang_err = torch.full_like(self._dock_pos_err, torch.nan)
         self._drive = None
-        self._roll = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self._roll = z(b, dtype=torch.long)
+        self._stand_on = module_under_face(self.task.initial, s.base_pose)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
         with torch.device(self.device):
-            b = len(env_idx)
-            self._reset_structure_and_arm(b, self.init_qpos)
-            self.goal_marker.set_pose(Pose.create(self._goal.repeat(b, 1)))
+            idx = env_idx.tolist()
+            setups = [self._episodes.get(i, (None, self._scene_setup))[1] for i in idx]
+            t = self._tensor
+            self._goal[env_idx] = t(np.stack([raw_pose(s.goal_pose) for s in setups]))
+            self._base_raw[env_idx] = t(np.stack([raw_pose(s.base_pose) for s in setups]))
+            self._grasp_pos[env_idx] = t(np.stack([s.grasp_frames[0, :3, 3] for s in setups]))
+            self._grasp_q[env_idx] = t(np.stack([[raw_pose(F)[3:] for F in s.grasp_frames] for s in setups]))
+            self._module_in_foot[env_idx] = t(
+                np.stack([[raw_pose(T) for T in s.module_in_foot] for s in setups])
+            )
+            q0 = np.stack([self._start_qpos(s) for s in setups])
+            self._reset_structure_and_arm(len(idx), q0, None if self.free_bus else self._base_raw[env_idx])
+            self.goal_marker.set_pose(Pose.create(self._goal[env_idx]))
             if self.dynamic_payload and not self.free_bus:
                 self._unlatch()
                 self.carried._bodies[0].kinematic = True  # part of the structure until grasped
             self._grasped[env_idx] = self.free_bus  # a free bus's carry starts latched
-            self._roll[env_idx] = self.setup.roll
+            self._roll[env_idx] = t(np.array([s.roll for s in setups])).long()
             self._docked[env_idx] = False
             self._dock_pos_err[env_idx] = torch.nan
             self._dock_ang_err[env_idx] = torch.nan
+            self._latch_pose[env_idx] = 0.0
+            self._set_scales(env_idx, setups, q0)
+
+    def _set_scales(self, env_idx: torch.Tensor, setups: list[HandlingSetup], q0: np.ndarray) -> None:
+        """The reward's stage-start distances (:mod:`.reward`), from the episode's nominal start."""
+        reach_d, carry_d, carry_a = [], [], []
+        cfg = self.task.initial
+        for s, q in zip(setups, q0, strict=True):
+            foot = s.base_pose @ fk(q)
+            reach_d.append(np.linalg.norm(foot[:3, 3] - s.grasp_frames[0, :3, 3]))
+            i = s.module_index
+            M = self.module_poses.get(cfg.ids[i], pose_matrix(cfg.cells[i], cfg.orientations[i]))
+            carry_d.append(np.linalg.norm(M[:3, 3] - s.goal_pose[:3, 3]))
+            c = (np.trace(M[:3, :3].T @ s.goal_pose[:3, :3]) - 1.0) / 2.0
+            carry_a.append(math.acos(max(-1.0, min(1.0, c))))
+        self._scales["reach_d0"][env_idx] = self._tensor(np.array(reach_d))
+        self._scales["reach_a0"][env_idx] = 0.0  # foot_b starts aligned with its grasp frame
+        self._scales["carry_d0"][env_idx] = self._tensor(np.array(carry_d))
+        self._scales["carry_a0"][env_idx] = self._tensor(np.array(carry_a))
 
     # -- grasp / carry ------------------------------------------------------------------------
     def _foot_errors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """foot_b's distance to the grasp face centre, its rotation error to the nearest of the
         4 rolls of the grasp frame, and that roll's index (each ``(B,)``)."""
-        foot = self.agent.foot_b.pose
-        foot = self.in_bus(foot)  # the grasp frames are structure frames
+        foot = self.in_bus(self.agent.foot_b.pose)  # the grasp frames are structure frames
         dist = torch.linalg.norm(foot.p - self._grasp_pos, dim=-1)
-        R = foot.to_transformation_matrix()[:, :3, :3]
-        # trace(Rg^T R) per roll -> rotation angle; the smallest angle picks the roll.
-        tr = torch.einsum("rij,bij->br", self._grasp_rot, R)
-        angles = torch.arccos(torch.clamp((tr - 1.0) / 2.0, -1.0, 1.0))
-        angle, roll = angles.min(dim=-1)
+        b = len(dist)
+        # the angle to each roll's frame (quaternions: no rotation matrices per step)
+        angles = quat_angle(foot.q[:, None].expand(b, 4, 4).reshape(-1, 4), self._grasp_q.reshape(-1, 4))
+        angle, roll = angles.reshape(b, 4).min(dim=-1)
         return dist, angle, roll
 
     def _carry(self) -> None:
@@ -196,23 +307,27 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
         relative pose."""
         if self.dynamic_payload or not bool(self._grasped.any()):
             return
-        attached = compose_raw_poses(self.agent.foot_b.pose.raw_pose, self._module_in_foot[self._roll])
+        in_foot = self._module_in_foot[torch.arange(self.num_envs, device=self.device), self._roll]
+        attached = compose_raw_poses(self.agent.foot_b.pose.raw_pose, in_foot)
         self.carried.set_pose(
             Pose.create(torch.where(self._grasped[:, None], attached, self.carried.pose.raw_pose))
         )
 
-    def _latch(self) -> None:
+    def _latch(self, in_module: sapien.Pose | None = None) -> None:
         """Dynamic payload: the module becomes a free body, and a stiff drive holds it at its pose
-        relative to foot_b *as measured now* (no jump onto an ideal pose)."""
+        relative to foot_b *as measured now* (no jump onto an ideal pose), or at ``in_module``
+        (foot_b's pose in the module's frame: a restored state's latch)."""
         foot, body = self.agent.foot_b._bodies[0], self.carried._bodies[0]
         body.kinematic = False
-        in_module = body.entity_pose.inv() * foot.entity_pose
+        if in_module is None:
+            in_module = body.entity_pose.inv() * foot.entity_pose
         drive = self.scene.sub_scenes[0].create_drive(foot, sapien.Pose(), body, in_module)
         for set_axis in (drive.set_drive_property_x, drive.set_drive_property_y, drive.set_drive_property_z):
             set_axis(self.LATCH_STIFFNESS, self.LATCH_DAMPING)
         drive.set_drive_property_slerp(self.LATCH_ANGULAR_STIFFNESS, self.LATCH_ANGULAR_DAMPING)
         drive.set_drive_target(sapien.Pose())
         self._drive = drive
+        self._latch_pose[0] = self._tensor(np.concatenate([in_module.p, in_module.q]))
 
     def _unlatch(self) -> None:
         if self._drive is not None:
@@ -287,14 +402,37 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
 
     def _goal_errors(self) -> tuple[torch.Tensor, torch.Tensor]:
         pose = self.in_bus(self.carried.pose)
-        goal = self._goal.expand(len(pose.p), 7)
-        return torch.linalg.norm(pose.p - goal[:, :3], dim=-1), quat_angle(pose.q, goal[:, 3:])
+        return torch.linalg.norm(pose.p - self._goal[:, :3], dim=-1), quat_angle(pose.q, self._goal[:, 3:])
+
+    # -- fail ---------------------------------------------------------------------------------
+    def _unexpected_contact(self) -> torch.Tensor:
+        """(B,) an unexpected contact in the last substep (CPU; False on the GPU backend)."""
+        out = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        if self.gpu_sim_enabled:
+            return out
+        s = self.setup
+        p = self.in_bus(self.carried.pose).p[0].cpu().numpy().astype(float)
+        start = self._module_poses[self.carried_index][:3].cpu().numpy().astype(float)
+        near = min(float(np.linalg.norm(p - e)) for e in (start, s.goal_pose[:3, 3])) <= L + DOCK_WINDOW_M
+        carried = f"module_{s.move.module}"
+        feet = {"foot_a": {self._stand_on}} if self._stand_on else {}
+        found = contacts.step_contacts(self.scene, carried, near, feet, module_at=self._module_at_or_none())
+        out[0] = any(unexpected > 0.0 for _, unexpected in found.values())
+        return out
+
+    def _module_at_or_none(self) -> Any:
+        return self.module_at if self.free_bus else None
+
+    def _fail(self) -> torch.Tensor:
+        """(B,) the fail conditions (see the class docstring)."""
+        far = torch.linalg.norm(self.carried.pose.p - self._base_raw[:, :3], dim=-1) > ARM_LENGTH_M + L
+        return self._unexpected_contact() | self._joints_at_limit() | (far & ~self._docked)
 
     # -- task interface -----------------------------------------------------------------------
     def evaluate(self) -> dict[str, torch.Tensor]:
         pos_err, ang_err = self._goal_errors()
         foot_dist, foot_angle, _ = self._foot_errors()
-        return dict(
+        out = dict(
             # docked: the arm brought the module within tolerance (measured before the latch to
             # the structure)
             success=self._docked.clone(),
@@ -307,27 +445,24 @@ class SpacecraftHandlingEnv(SpacecraftStructureEnv):
             foot_to_grasp_dist=foot_dist,
             foot_to_grasp_angle=foot_angle,
         )
+        if self.check_fail:
+            out["fail"] = self._fail() & ~self._docked
+        return out
 
     def _get_obs_extra(self, info: dict) -> dict[str, torch.Tensor]:
-        b = len(info["success"])
         obs = dict(
             foot_b_pose=self.agent.foot_b.pose.raw_pose,
             is_grasped=info["is_grasped"].float()[:, None],
-            grasp_face_pos=self._grasp_pos.expand(b, 3),
-            goal_pose=self._goal.expand(b, 7),
+            grasp_face_pos=self._grasp_pos.clone(),
+            goal_pose=self._goal.clone(),
         )
         if self.obs_mode_struct.use_state:
             obs["module_pose"] = self.carried.pose.raw_pose
         return obs
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict) -> torch.Tensor:
-        # Stage 1 (reach): foot_b to the grasp face, position and alignment; stage 2 (carry),
-        # worth 2 more once latched: the module to its target pose. Success is worth the maximum.
-        reach = 1.0 - torch.tanh(5.0 * info["foot_to_grasp_dist"] + info["foot_to_grasp_angle"])
-        place = 1.0 - torch.tanh(5.0 * info["module_to_goal_dist"] + info["module_to_goal_angle"])
-        holding = info["is_grasped"] | info["is_docked"]
-        reward = torch.where(holding, 2.0 + place, reach)
-        return torch.where(info["success"], torch.full_like(reward, self.MAX_REWARD), reward)
+        """Staged: reach, grasp, carry, dock (:func:`~maniskill_recon.sim.reward.handling_reward`)."""
+        return rewards.handling_reward(info, self._scales)
 
     def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict) -> torch.Tensor:
         return self.compute_dense_reward(obs=obs, action=action, info=info) / self.MAX_REWARD

@@ -27,11 +27,15 @@ from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from maniskill_recon.assets import module_mass
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD
-from maniskill_recon.model import Task
+from maniskill_recon.model import Configuration, Task
 from maniskill_recon.motion.handling import L, pose_matrix
 from maniskill_recon.sim.agent import Walker5
 from maniskill_recon.sim.bus import BusBody, Walker5Bus
+from maniskill_recon.sim.episode_mixin import EpisodeMixin
 from maniskill_recon.sim.task_setup import MESH_DIR
+
+#: A joint within this of a limit counts as at the limit (a ``fail``): the URDF stops it there.
+JOINT_LIMIT_MARGIN_RAD = 1e-3
 
 
 def sapien_pose(T: np.ndarray) -> sapien.Pose:
@@ -50,6 +54,13 @@ def _mesh(module_type: str) -> str:
     return str(mesh if mesh.exists() else MESH_DIR / "module_generic.glb")
 
 
+def module_under_face(config: Configuration, face: np.ndarray) -> str | None:
+    """Name of the module whose face the foot frame ``face`` (4x4, world) sits on, if any."""
+    cell = tuple(int(v) for v in np.round((face[:3, 3] - face[:3, 2] * (L / 2)) / L))
+    n = config.occupant().get(cell)
+    return None if n is None else f"module_{config.ids[n]}"
+
+
 def quat_angle(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     """Rotation angle between unit quaternions (wxyz, ``(B, 4)``); atan2 is exact near zero."""
     w = torch.abs(torch.sum(q1 * q2, dim=-1))
@@ -58,7 +69,7 @@ def quat_angle(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     return 2.0 * torch.atan2(torch.linalg.norm(v, dim=-1), w)
 
 
-class SpacecraftStructureEnv(BaseEnv):
+class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
     """Base class: the structure of ``task.initial`` and walker5 rooted at ``base_pose``."""
 
     SUPPORTED_ROBOTS = ["walker5", "walker5_bus"]
@@ -128,7 +139,22 @@ class SpacecraftStructureEnv(BaseEnv):
         self.init_qvel = None if init_qvel is None else np.asarray(init_qvel, dtype=float).reshape(5)
         self.module_poses = {int(k): np.asarray(v, dtype=float) for k, v in (module_poses or {}).items()}
         kwargs.setdefault("sim_backend", "physx_cpu")
+        self._episodes: dict[int, Any] = {}
+        self._scene_episode: Any = None
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    # -- fail -------------------------------------------------------------------------------------
+    def _joints_at_limit(self) -> torch.Tensor:
+        """(B,) whether a joint is driven into its limit: at it (within
+        ``JOINT_LIMIT_MARGIN_RAD``) with its drive target beyond it (a planned path may reach a
+        limit, the roll joints' +-pi; pushing through it is what fails)."""
+        q = self.agent.robot.get_qpos()[:, :5]
+        target = self.agent.robot.get_drive_targets()[:, :5]
+        if getattr(self, "_limits", None) is None:
+            self._limits = tuple(self._tensor(np.array(v)) for v in zip(*JOINT_LIMITS_RAD, strict=True))
+        lo, hi = self._limits
+        m = JOINT_LIMIT_MARGIN_RAD
+        return (((q <= lo + m) & (target < lo - m)) | ((q >= hi - m) & (target > hi + m))).any(dim=-1)
 
     def _view_points(self) -> np.ndarray:
         """World points (``(n, 3)``) the cameras must see besides the structure."""
@@ -279,9 +305,12 @@ class SpacecraftStructureEnv(BaseEnv):
         return torch.as_tensor(np.asarray(x, dtype=np.float32), device=self.device)
 
     # -- episode start ------------------------------------------------------------------------
-    def _reset_structure_and_arm(self, b: int, q_init: np.ndarray) -> None:
-        """Modules at their poses (lattice, or ``module_poses``), the arm rooted at the base at
-        ``q_init`` (plus noise) with ``init_qvel``."""
+    def _reset_structure_and_arm(
+        self, b: int, q_init: np.ndarray | torch.Tensor, base_raw: torch.Tensor | None = None
+    ) -> None:
+        """Modules at their poses (lattice, or ``module_poses``), the arm rooted at the base
+        (``base_raw``, ``(b, 7)`` per env, default ``base_pose``) at ``q_init`` (``(5,)`` or
+        ``(b, 5)``, plus noise) with ``init_qvel``."""
         for actor, raw in zip(self.modules, self._module_poses, strict=True):
             if actor is not None:
                 actor.set_pose(Pose.create(raw.repeat(b, 1)))
@@ -293,9 +322,11 @@ class SpacecraftStructureEnv(BaseEnv):
             v_com = v + np.cross(w, self.bus_body.com)
             self.agent.robot.set_root_linear_velocity(self._tensor(v_com)[None].repeat(b, 1))
             self.agent.robot.set_root_angular_velocity(self._tensor(w)[None].repeat(b, 1))
+        elif base_raw is not None:
+            self.agent.robot.set_pose(Pose.create(base_raw))
         else:
             self.agent.robot.set_pose(sapien_pose(self.base_pose))
-        q0 = torch.as_tensor(q_init, dtype=torch.float32).repeat(b, 1)
+        q0 = torch.as_tensor(np.asarray(q_init), dtype=torch.float32).reshape(-1, 5).expand(b, 5)
         q0 = q0 + self.robot_init_qpos_noise * torch.randn((b, 5))
         lo, hi = (torch.tensor(v, dtype=torch.float32) for v in zip(*JOINT_LIMITS_RAD, strict=True))
         self.agent.reset(torch.clamp(q0, lo, hi))

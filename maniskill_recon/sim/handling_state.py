@@ -1,0 +1,100 @@
+"""The full state of ``SpacecraftHandling-v1``: the latch is part of ``get_state_dict()``.
+
+ManiSkill's state holds the bodies (poses, velocities, joint positions). What else drives the
+dynamics of a carry is the latch: whether foot_b holds the module (then a drive holds it, at the
+relative pose measured at the grasp, and the module is a dynamic body), its roll, the dock, and
+which module the scene carries. :class:`LatchState` adds them under ``state["task"]`` and
+restores them, so a state saved before the grasp and restored after it replays the same physics.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import sapien
+import torch
+
+
+class LatchState:
+    """Mixin of :class:`~maniskill_recon.sim.handling_env.SpacecraftHandlingEnv` (its attributes)."""
+
+    carried_index: int
+    carried: Any
+    dynamic_payload: bool
+    free_bus: bool
+    num_envs: int
+    device: torch.device
+    _grasped: torch.Tensor
+    _docked: torch.Tensor
+    _roll: torch.Tensor
+    _dock_pos_err: torch.Tensor
+    _dock_ang_err: torch.Tensor
+    _latch_pose: torch.Tensor
+
+    def _task_state(self) -> dict[str, torch.Tensor]:
+        """What drives the dynamics besides the bodies: the latch (grasped, its roll and the
+        relative pose it holds the module at), the dock, and which module is carried."""
+        b = self.num_envs
+        col = lambda x: x.float().reshape(b, -1).clone()  # noqa: E731
+        return dict(
+            carried_index=torch.full((b, 1), float(self.carried_index), device=self.device),
+            is_grasped=col(self._grasped),
+            is_docked=col(self._docked),
+            roll=col(self._roll),
+            dock_pos_error=col(self._dock_pos_err),
+            dock_angle_error=col(self._dock_ang_err),
+            latch=self._latch_pose.clone(),
+        )
+
+    def _set_task_state(
+        self, task: dict[str, torch.Tensor], env_idx: torch.Tensor | None, before: bool
+    ) -> None:
+        """Restore :meth:`_task_state` (``before``: the part that must precede the bodies' state:
+        a latched module is dynamic when its velocity is set)."""
+        idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx
+        get = {
+            k: torch.as_tensor(v, device=self.device).reshape(len(idx), -1).float() for k, v in task.items()
+        }
+        grasped = get["is_grasped"][:, 0] > 0.5
+        latched = self.dynamic_payload and not self.free_bus and bool(grasped[0]) and 0 in idx.tolist()
+        if before:
+            if int(get["carried_index"][0, 0]) != self.carried_index:
+                raise ValueError(
+                    f"the state carries module index {int(get['carried_index'][0, 0])}, this scene "
+                    f"{self.carried_index}: reset to the state's episode first"
+                )
+            if latched:
+                self.carried._bodies[0].kinematic = False
+            return
+        self._grasped[idx] = grasped
+        self._docked[idx] = get["is_docked"][:, 0] > 0.5
+        self._roll[idx] = get["roll"][:, 0].round().long()
+        self._dock_pos_err[idx] = get["dock_pos_error"][:, 0]
+        self._dock_ang_err[idx] = get["dock_angle_error"][:, 0]
+        self._latch_pose[idx] = get["latch"]
+        if not self.dynamic_payload or self.free_bus or 0 not in idx.tolist():
+            return
+        self._unlatch()
+        if latched:
+            raw = get["latch"][0].cpu().numpy().astype(float)
+            self._latch(sapien.Pose(raw[:3], raw[3:]))
+        else:  # part of the structure: before the grasp, or fixed to it after the dock
+            self.carried._bodies[0].kinematic = True
+
+    def get_state_dict(self) -> dict:
+        state = super().get_state_dict()
+        state["task"] = self._task_state()
+        return state
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None) -> None:
+        task = state.get("task")
+        if task is not None:
+            self._set_task_state(task, env_idx, before=True)
+        super().set_state_dict(state, env_idx)
+        if task is not None:
+            self._set_task_state(task, env_idx, before=False)
+
+    def set_state(self, state: Any, env_idx: torch.Tensor | None = None) -> None:
+        """A flat state (:meth:`get_state`): the bodies as ManiSkill lays them out, then the task
+        state."""
+        self.set_state_dict(self._unflatten(torch.as_tensor(state)), env_idx)

@@ -19,7 +19,6 @@ TABLES = sorted(p for p in LEADERBOARD.glob("*.json") if p.name not in NOT_TABLE
 #: known departures from the schema, each strict: the test fails once the file is fixed, so that the
 #: entry is removed with it
 KNOWN = {
-    ("execution", "rows"): "plan rows lack the execution columns, and carry an 'info' object",
     # the writer is fixed (per-suite numbers under "per_suite"); the file is from cfbfe70, before it,
     # and regenerating it is the ~6 h learning benchmark
     ("learning", "rows"): "rows carry per-suite keys that are not columns (steps, moves/LB by depth)",

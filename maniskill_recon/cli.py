@@ -10,6 +10,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from maniskill_recon.arg_types import non_negative, positive
 from maniskill_recon.model.errors import ReconError
 
 EXIT_OK, EXIT_BAD_PLAN, EXIT_BAD_INPUT = 0, 1, 2
@@ -24,26 +25,6 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"recon: error: {message}\n")
 
 
-def _non_negative(value: str) -> float:
-    try:
-        x = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {value!r}") from None
-    if not x >= 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0: {value!r}")
-    return x
-
-
-def _positive(value: str) -> float:
-    try:
-        x = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {value!r}") from None
-    if not x > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0: {value!r}")
-    return x
-
-
 def build_parser() -> argparse.ArgumentParser:
     from maniskill_recon.planners import PLANNERS
 
@@ -56,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("task", help="recon-task/1 file")
     sp.add_argument("--planner", default="best", choices=sorted(PLANNERS), help="planner (default: best)")
     sp.add_argument("--out", help="write the recon-plan/1 file here (atomically)")
-    sp.add_argument("--time-limit", type=_positive, default=None, help="wall-clock limit in seconds")
+    sp.add_argument("--time-limit", type=positive, default=None, help="wall-clock limit in seconds")
     sp.add_argument("--seed", type=int, default=0, help="seed for tie-breaking (default 0)")
     sp.add_argument("--table", action="store_true", help="print the move table to stderr")
 
@@ -75,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--replan", action="store_true", help="plan the arm's plan live instead of reusing the committed one"
     )
     sd.add_argument("--planner", default="best", choices=sorted(PLANNERS), help="lattice planner")
-    sd.add_argument("--time-limit", type=_positive, default=None, help="lattice planner's limit in seconds")
+    sd.add_argument("--time-limit", type=positive, default=None, help="lattice planner's limit in seconds")
     sd.add_argument(
         "--walking", choices=["physical", "kinematic"], default="physical", help="simulate the walks or not"
     )
@@ -114,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="greedy,astar,beam,best",
         help="comma-separated planners (recon bench planning --scale: best,constructive unless given)",
     )
-    sb.add_argument("--time-limit", type=_positive, default=10.0, help="per-task limit in seconds")
+    sb.add_argument("--time-limit", type=positive, default=10.0, help="per-task limit in seconds")
     sb.add_argument("--tasks-per-suite", type=int, default=10, help="tasks in each suite")
     sb.add_argument("--quick", action="store_true", help="tiny run (for smoke tests); writes nothing")
     sb.add_argument(
@@ -152,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sx.add_argument(
         "--exec-time-limit",
-        type=_positive,
+        type=positive,
         default=600.0,
         help="recon bench arm: wall seconds for executing one plan (the run stops there; default 600)",
     )
@@ -164,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sx.add_argument(
         "--init-noise",
-        type=_non_negative,
+        type=non_negative,
         default=0.01,
         help="recon bench robustness: joint noise (rad) at every episode's start (seeds: --seeds)",
     )
@@ -198,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the paper's pipeline's A3C stage adds its GAIL discriminator's reward to the env reward",
     )
     sl.add_argument("--runs-dir", default="runs/learning", help="training runs (reused and resumed)")
-    sl.add_argument("--beam-time", type=_positive, default=2.0, help="policy-guided beam: s per task")
+    sl.add_argument("--beam-time", type=positive, default=2.0, help="policy-guided beam: s per task")
     sl.add_argument(
         "--ray-address",
         help="run the training jobs (learning) or the planning runs (planning) as Ray tasks "
@@ -222,14 +203,14 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("--report", help="write the execution report JSON here (atomically)")
     se.add_argument(
         "--video-seconds",
-        type=_positive,
+        type=positive,
         default=110.0,
         help="longest playback of the video (it speeds up to fit, at least 4x real time; default 110)",
     )
     se.add_argument("--seed", type=int, default=0, help="seed of the start perturbations (default 0)")
     se.add_argument(
         "--init-noise",
-        type=_non_negative,
+        type=non_negative,
         default=0.0,
         help="std (rad) of Gaussian noise on the joints at the start of every episode (default 0)",
     )
@@ -241,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     se.add_argument(
         "--time-limit",
-        type=_non_negative,
+        type=non_negative,
         default=None,
         help="wall seconds after which no further move is started (the report is written up to there)",
     )

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from maniskill_recon.arg_types import non_negative, positive_int
 from maniskill_recon.bench.provenance import provenance, write_tables
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.files import write_json_atomic
@@ -32,39 +33,35 @@ STEM = "depth_docking"
 PARTIAL = f".{STEM}.partial.json"
 
 
-def _count(value: str) -> int:
-    try:
-        n = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {value!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1: {value!r}")
-    return n
-
-
-def _size(value: str) -> float:
-    try:
-        x = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {value!r}") from None
-    if not x >= 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0: {value!r}")
-    return x
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``recon bench depth-docking`` (a group of the bench parser)."""
     g = parser.add_argument_group("depth-docking")
-    g.add_argument("--trials", type=_count, default=20, help="depth-docking: trials (seeds SEED*100000+1..)")
-    g.add_argument("--calib-error-mm", type=_size, default=10.0, help="depth-docking: prior's error (mm)")
-    g.add_argument("--calib-error-deg", type=_size, default=2.0, help="depth-docking: prior's error (deg)")
-    g.add_argument("--mount-error-mm", type=_size, default=0.0, help="depth-docking: camera mount error (mm)")
-    g.add_argument("--mount-error-deg", type=_size, default=0.0, help="depth-docking: mount error (deg)")
-    g.add_argument("--depth-noise-mm", type=_size, default=1.0, help="depth-docking: depth noise std (mm)")
-    g.add_argument("--dropout", type=_size, default=0.0, help="depth-docking: fraction of pixels lost")
-    g.add_argument("--approach-mm", type=_size, default=50.0, help="depth-docking: last approach (mm out)")
-    g.add_argument("--looks", type=_count, default=2, help="depth-docking: depth looks before the dock")
-    g.add_argument("--resolution", type=_count, default=192, help="depth-docking: image width = height (px)")
+    g.add_argument(
+        "--trials", type=positive_int, default=20, help="depth-docking: trials (seeds SEED*100000+1..)"
+    )
+    g.add_argument(
+        "--calib-error-mm", type=non_negative, default=10.0, help="depth-docking: prior's error (mm)"
+    )
+    g.add_argument(
+        "--calib-error-deg", type=non_negative, default=2.0, help="depth-docking: prior's error (deg)"
+    )
+    g.add_argument(
+        "--mount-error-mm", type=non_negative, default=0.0, help="depth-docking: camera mount error (mm)"
+    )
+    g.add_argument(
+        "--mount-error-deg", type=non_negative, default=0.0, help="depth-docking: mount error (deg)"
+    )
+    g.add_argument(
+        "--depth-noise-mm", type=non_negative, default=1.0, help="depth-docking: depth noise std (mm)"
+    )
+    g.add_argument("--dropout", type=non_negative, default=0.0, help="depth-docking: fraction of pixels lost")
+    g.add_argument(
+        "--approach-mm", type=non_negative, default=50.0, help="depth-docking: last approach (mm out)"
+    )
+    g.add_argument("--looks", type=positive_int, default=2, help="depth-docking: depth looks before the dock")
+    g.add_argument(
+        "--resolution", type=positive_int, default=192, help="depth-docking: image width = height (px)"
+    )
 
 
 def _config(args: argparse.Namespace) -> tuple[Any, Any]:

@@ -73,3 +73,17 @@ def test_bad_input_is_one_line_and_exit_2(
         code = exit_.code
     err = capsys.readouterr().err
     assert code == 2 and message in err and err.count("\n") == 1
+
+
+def test_a_scripted_solution_that_stops_short_counts_as_failed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The positive control of the published success rate: an episode whose scripted actions do not
+    reach the goal is counted as failed and not kept."""
+    from maniskill_recon.sim.demos import generate_demos
+    from maniskill_recon.sim.walk_env import SpacecraftWalkStepEnv
+
+    full = SpacecraftWalkStepEnv.scripted_actions
+    monkeypatch.setattr(SpacecraftWalkStepEnv, "scripted_actions", lambda self: list(full(self))[:2])
+    got = generate_demos("SpacecraftWalkStep-v1", 1, tmp_path / "short", task="tee8", chunk=1, progress=False)
+    assert got["failed"] == 1 and got["kept"] == 0 and got["success_rate"] == 0.0

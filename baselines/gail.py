@@ -38,9 +38,8 @@ from maniskill_recon.policies.rollout import (
     save_training_state,
     seed_everything,
     set_torch_threads,
-    write_json,
 )
-from maniskill_recon.policies.run_args import RLArgs, tensorboard_writer
+from maniskill_recon.policies.run_args import RLArgs, finish_run, tensorboard_writer
 from maniskill_recon.policies.training_record import extend, read_record, stage
 
 
@@ -175,21 +174,7 @@ def main(args: Args) -> dict[str, Any]:
             evaluate_and_save()
     wall = time.time() - t0
     final = history[-1] if history and history[-1]["step"] == step else evaluate_and_save()
-    pbar.close()
-    if writer:
-        writer.close()
-    summary = {
-        "algo": "gail",
-        "start_step": start_step,
-        "step": step,
-        "final": final,
-        "history": history,
-        "wall_s": wall,
-        "steps_per_s": (step - start_step) / max(wall, 1e-9),
-        "run_dir": str(run_dir),
-    }
-    write_json(run_dir / "summary.json", summary)
-    return summary
+    return finish_run("gail", run_dir, start_step, step, final, history, wall, pbar, writer)
 
 
 if __name__ == "__main__":

@@ -44,9 +44,8 @@ from maniskill_recon.policies.rollout import (
     save_training_state,
     seed_everything,
     set_torch_threads,
-    write_json,
 )
-from maniskill_recon.policies.run_args import GailRLArgs, tensorboard_writer
+from maniskill_recon.policies.run_args import GailRLArgs, finish_run, tensorboard_writer
 from maniskill_recon.policies.training_record import read_record, stage
 
 
@@ -216,21 +215,7 @@ def main(args: Args) -> dict[str, Any]:
     wall = time.time() - t0
     agent.eval()
     final = history[-1] if history and history[-1]["step"] == step else evaluate_and_save()
-    pbar.close()
-    if writer:
-        writer.close()
-    summary = {
-        "algo": "ppo",
-        "start_step": start_step,
-        "step": step,
-        "final": final,
-        "history": history,
-        "wall_s": wall,
-        "steps_per_s": (step - start_step) / max(wall, 1e-9),
-        "run_dir": str(run_dir),
-    }
-    write_json(run_dir / "summary.json", summary)
-    return summary
+    return finish_run("ppo", run_dir, start_step, step, final, history, wall, pbar, writer)
 
 
 if __name__ == "__main__":

@@ -70,9 +70,8 @@ from maniskill_recon.policies.rollout import (
     save_training_state,
     seed_everything,
     set_torch_threads,
-    write_json,
 )
-from maniskill_recon.policies.run_args import RLArgs, tensorboard_writer
+from maniskill_recon.policies.run_args import RLArgs, finish_run, tensorboard_writer
 from maniskill_recon.policies.training_record import read_record, stage
 
 
@@ -407,24 +406,10 @@ def main(args: Args) -> dict[str, Any]:
             evaluate_and_save()
     wall = time.time() - t0
     final = history[-1] if history and history[-1]["step"] == step else evaluate_and_save()
-    pbar.close()
-    if writer:
-        writer.close()
-    summary = {
-        "algo": "sac",
-        "start_step": start_step,
-        "step": step,
-        "updates": updates,
-        "final": final,
-        "history": history,
-        "alpha": sac.alpha,
-        "last_losses": stats,
-        "wall_s": wall,
-        "steps_per_s": (step - start_step) / max(wall, 1e-9),
-        "run_dir": str(run_dir),
-    }
-    write_json(run_dir / "summary.json", summary)
-    return summary
+    return finish_run(
+        "sac", run_dir, start_step, step, final, history, wall, pbar, writer,
+        updates=updates, alpha=sac.alpha, last_losses=stats,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 
@@ -95,3 +96,37 @@ def tensorboard_writer(args: RunArgs, run_dir: str | os.PathLike[str]) -> Any:
     table = "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items())
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
     return writer
+
+
+def finish_run(
+    algo: str,
+    run_dir: Path,
+    start_step: int,
+    step: int,
+    final: dict[str, Any],
+    history: list[dict[str, Any]],
+    wall: float,
+    pbar: Any,
+    writer: Any,
+    **extra: Any,
+) -> dict[str, Any]:
+    """Close a training run's progress bar and TensorBoard writer, write its ``summary.json``
+    (``extra``: the algorithm's own entries) and return the summary."""
+    from maniskill_recon.policies.rollout import write_json
+
+    pbar.close()
+    if writer:
+        writer.close()
+    summary = {
+        "algo": algo,
+        "start_step": start_step,
+        "step": step,
+        "final": final,
+        "history": history,
+        **extra,
+        "wall_s": wall,
+        "steps_per_s": (step - start_step) / max(wall, 1e-9),
+        "run_dir": str(run_dir),
+    }
+    write_json(Path(run_dir) / "summary.json", summary)
+    return summary

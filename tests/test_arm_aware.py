@@ -117,8 +117,8 @@ def test_a_dead_end_right_after_the_repair_steps_back_into_it(monkeypatch: pytes
 
     task = bundled_task("example-L4")
 
-    def short_repair(task: Task, plan: Plan, deadline: Deadline) -> RepairResult:
-        full = repair(task, plan, deadline)
+    def short_repair(task: Task, plan: Plan, deadline: Deadline, shared=None) -> RepairResult:  # noqa: ANN001
+        full = repair(task, plan, deadline, shared)
         keep, config = full.carries[:2], task.initial
         for c in keep:
             config = config.apply(c.move)

@@ -15,8 +15,12 @@ the canonical frame) is in that set.
 
 The sets are computed lazily, in the order plan_handling tries the candidates (least joint travel
 first), and in its two tiers (a coarse subset of the samples, then every dense sample), so a cold
-check costs about what plan_handling costs and a warm one is a few set lookups. The answers are
-plan_handling's on the same geometry: ``tests/test_oracle.py`` compares both on random
+check costs about what plan_handling costs and a warm one is a few set lookups. Relative
+situations are computed lazily too: one's branches only when its travel lower bound
+(:func:`_travel_bounds`) is not above the next candidate's travel, so a yes rarely needs them all.
+A via-posture detour keeps its straight path's retreat and dock lines and shares their tests
+(:mod:`.sweeps`); the detours of a path whose lines collide are never built (they collide too).
+The answers are plan_handling's on the same geometry: ``tests/test_oracle.py`` compares both on random
 (configuration, move, base) triples; frames differ by a lattice isometry, so distances agree to
 rounding (1e-15 m), far below any threshold's resolution.
 """
@@ -24,47 +28,20 @@ rounding (1e-15 m), far below any threshold's resolution.
 from __future__ import annotations
 
 import heapq
-from collections.abc import Callable, Iterator
+import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from maniskill_recon.assets import module_mass
-from maniskill_recon.kinematics import fk_batch
+from maniskill_recon.kinematics import ik_batch
 from maniskill_recon.kinematics.constants import ARM_LENGTH_M
 from maniskill_recon.model import Configuration, Move
-from maniskill_recon.model.lattice import Cell
 from maniskill_recon.model.orientation import ROTATION_FACES
-from maniskill_recon.motion.collision import (
-    box_box_distance,
-    box_box_gap,
-    cell_pairs,
-    cell_ranges,
-    segment_box_distance,
-)
-from maniskill_recon.motion.handling import (
-    DOCK_PENETRATION_M,
-    HandlingSetup,
-    L,
-    _inv,
-    _links_clear_of,
-    _paths,
-    contact_window,
-    dense_line,
-    detours,
-    move_options,
-)
-from maniskill_recon.motion.self_collision import self_collides
-from maniskill_recon.motion.surface_map import (
-    CANONICAL_BASE,
-    COLLISION_MARGIN_M,
-    PLANNING_CLEARANCE_M,
-    _inverse,
-    canonical_cells,
-    chain_collides,
-    chain_segments,
-    face_frames,
-)
+from maniskill_recon.motion.handling import HandlingSetup, L, _inv, _paths, dense_line, detours, move_options
+from maniskill_recon.motion.surface_map import CANONICAL_BASE, _inverse, canonical_cells, face_frames
+from maniskill_recon.motion.sweeps import _codes, _lines_part, _PartTest, _PathTest, path_blocked_cells
 from maniskill_recon.motion.trajectory import HandlingPath
 
 _HALF = L / 2
@@ -72,197 +49,97 @@ _HALF = L / 2
 _KEY_SCALE = 2.0 / L
 
 
-def _codes(cells: np.ndarray) -> np.ndarray:
-    """One integer per cell (cells within +-512 of the base)."""
-    c = cells.astype(np.int64) + 512
-    return (c[:, 0] << 20) | (c[:, 1] << 10) | c[:, 2]
-
-
-def _decode(codes: np.ndarray) -> np.ndarray:
-    """The cells ``(M, 3)`` of :func:`_codes`."""
-    return np.stack([(codes >> 20) - 512, ((codes >> 10) & 1023) - 512, (codes & 1023) - 512], axis=1)
-
-
-class _Sweep:
-    """The cube tests of one swept model (the chain, or the carried box) along a path: per item (a
-    segment at a posture, or a box pose) the integer bounds ``lo..hi`` of the cells its bounding
-    box meets, the posture it belongs to (``sample``) and ``test(items, cells) -> hit``. Cells are
-    tested only when asked about (:meth:`hits`) and each answer is kept: a check asks about the
-    structure's few cells near the path, not about every cell the path sweeps."""
-
-    def __init__(
-        self,
-        lo: np.ndarray,
-        hi: np.ndarray,
-        sample: np.ndarray,
-        test: Callable[[np.ndarray, np.ndarray], np.ndarray],
-    ) -> None:
-        self.lo, self.hi, self.sample, self.test = lo, hi, sample, test
-        self.asked: set[int] = set()
-        self.hit: set[int] = set()
-
-    def hits(self, codes: frozenset[int], stride: int = 4) -> set[int]:
-        """The cell codes among ``codes`` whose cube the model hits at some posture. Two passes
-        with the same answer as one: every ``stride``-th posture first (a cell a path hits, it
-        hits at many postures), then the other pairs of the cells not hit yet."""
-        if not codes <= self.asked:
-            pending = np.array(sorted(codes - self.asked), dtype=np.int64)
-            self.asked.update(codes)
-            cells = _decode(pending)
-            inside = ((self.lo[:, None] <= cells[None]) & (cells[None] <= self.hi[:, None])).all(-1)
-            item, m = np.nonzero(inside)
-            if len(item):
-                first = np.nonzero(self.sample[item] % stride == 0)[0]
-                hit = first[self.test(item[first], cells[m[first]])]
-                done = np.unique(m[hit])
-                rest = np.nonzero((self.sample[item] % stride != 0) & ~np.isin(m, done))[0]
-                if len(rest):
-                    hit = np.concatenate([hit, rest[self.test(item[rest], cells[m[rest]])]])
-                self.hit.update(pending[np.unique(m[hit])].tolist())
-        return self.hit & codes
-
-    def blocked(self) -> set[Cell]:
-        """Every cell whose cube the model hits."""
-        _, cells = cell_pairs(self.lo, self.hi)
-        codes = np.unique(_codes(cells))
-        hit = self.hits(frozenset(codes.tolist()))
-        return {tuple(int(v) for v in c) for c in _decode(np.array(sorted(hit), dtype=np.int64))}
-
-
-def chain_sweep(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M) -> _Sweep:
-    """The arm's checked segments at postures ``q`` (``(N, 5)``, rooted at ``P``) against each
-    cube: a hit closer than ``margin`` (:func:`~maniskill_recon.motion.chain_collides`, per cube)."""
-    a, b = chain_segments(np.atleast_2d(q))
-    per = a.shape[-2]
-    R, t = P[:3, :3], P[:3, 3]
-    a, b = (a @ R.T + t).reshape(-1, 3), (b @ R.T + t).reshape(-1, 3)
-    lo, hi = cell_ranges(np.minimum(a, b), np.maximum(a, b), margin, L)
-
-    def test(item: np.ndarray, cells: np.ndarray) -> np.ndarray:
-        c = cells * L
-        return segment_box_distance(a[item] - c, b[item] - c, _HALF) < margin
-
-    return _Sweep(lo, hi, np.arange(len(a)) // per, test)
-
-
-def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
-    """The carried module at poses ``M`` (``(N, 4, 4)``) against each cube: a hit closer than
-    ``clearance`` (outside ``window``) or deeper than :data:`DOCK_PENETRATION_M` (inside it)
-    (:func:`~maniskill_recon.motion.handling._carried_clear`, per cube)."""
-    R, centre = M[:, :3, :3], M[:, :3, 3]
-    ext = np.abs(R).sum(axis=2) * _HALF  # half extents of each pose's bounding box
-    lo, hi = cell_ranges(centre - ext, centre + ext, clearance, L)
-
-    def test(n: np.ndarray, cells: np.ndarray) -> np.ndarray:
-        c = cells * L
-        gap = box_box_gap(R[n], centre[n], _HALF, np.eye(3), c, _HALF)
-        inside = window[n]
-        hit = np.where(inside, gap < -DOCK_PENETRATION_M, gap < 0.0)
-        unsure = ~inside & (gap >= 0.0) & (gap < clearance)
-        if unsure.any():
-            u = np.nonzero(unsure)[0]
-            d = box_box_distance(R[n[u]], centre[n[u]], _HALF, np.eye(3), c[u], _HALF)
-            hit[u[d < clearance]] = True
-        return hit
-
-    return _Sweep(lo, hi, np.arange(len(M)), test)
-
-
-class _PathTest:
-    """One tier of a handling path ``qs`` (retreat, swing, dock samples) rooted at ``P`` in
-    :func:`~maniskill_recon.motion.handling._collides`'s model: the chain's and the carried
-    module's sweeps (tested per cell on demand), and the intrinsic tests (the arm against itself and
-    its load, and on the ``approach`` the arm against the module still in place at ``source``). The
-    intrinsic tests run once, and only when no cell of a structure blocks the path: most candidates
-    fail on a cell, and the answer is the conjunction either way."""
-
-    def __init__(
-        self,
-        qs: tuple[np.ndarray, np.ndarray, np.ndarray],
-        in_foot: np.ndarray,
-        P: np.ndarray = CANONICAL_BASE,
-        approach: np.ndarray | None = None,
-        source: np.ndarray | None = None,
-    ) -> None:
-        retreat, swing, _ = qs
-        self.q, self.P, self.approach, self.source = np.concatenate(qs), P, approach, source
-        self.M_local = fk_batch(self.q) @ in_foot
-        W = P @ self.M_local
-        window = contact_window(W[:, :3, 3], len(retreat), len(swing))
-        self.sweeps = (chain_sweep(P, self.q), box_sweep(W, PLANNING_CLEARANCE_M, window))
-        self._intrinsic: bool | None = None
-
-    def intrinsic(self) -> bool:
-        """Whether the path is free of itself, of its load and (on the approach) of the module."""
-        if self._intrinsic is None:
-            self._intrinsic = not (
-                (self.approach is not None and chain_collides(self.P, self.approach, self.source[None]).any())
-                or self_collides(self.q).any()
-                or not _links_clear_of(self.M_local, self.q, COLLISION_MARGIN_M)
-            )
-        return self._intrinsic
-
-    def free(self, occupied: frozenset[int]) -> bool:
-        """Whether the path is collision-free among the ``occupied`` cells (their :func:`_codes`)."""
-        if self._intrinsic is False or any(sw.hits(occupied) for sw in self.sweeps):
-            return False
-        return self.intrinsic()
-
-
-def path_blocked_cells(
-    qs: tuple[np.ndarray, np.ndarray, np.ndarray], in_foot: np.ndarray, P: np.ndarray = CANONICAL_BASE
-) -> frozenset[Cell] | None:
-    """Every cell whose cube the handling path ``qs`` collides with; ``None`` when it collides
-    whatever the structure (the arm with itself or with the module it carries)."""
-    test = _PathTest(qs, in_foot, P)
-    if not test.intrinsic():
-        return None
-    return frozenset(test.sweeps[0].blocked() | test.sweeps[1].blocked())
-
-
 @dataclass
 class _Branch:
-    """One IK branch of one relative situation, its blocked sets filled in on demand."""
+    """One IK branch of one relative situation, its blocked sets filled in on demand. A detour
+    (``straight``: the branch it reroutes) keeps its straight path's retreat and dock lines, so it
+    shares their tests: when they are blocked, so is every detour."""
 
     travel: float
     path: HandlingPath
     swing: np.ndarray
     in_foot: np.ndarray
     source: np.ndarray  # canonical centre of the module at the pick
+    straight: _Branch | None = None
     tiers: list[_PathTest] = field(default_factory=list)
+    _lines: list[tuple[int, _PartTest]] = field(default_factory=list)
     _detours: list[_Branch] | None = None
 
     def detours(self) -> list[_Branch]:
         """The via-posture variants of this path (:func:`~maniskill_recon.motion.handling.detours`)."""
         if self._detours is None:
-            self._detours = [_Branch(c, p, sw, self.in_foot, self.source) for c, p, sw in detours(self.path)]
+            self._detours = [
+                _Branch(c, p, sw, self.in_foot, self.source, self) for c, p, sw in detours(self.path)
+            ]
         return self._detours
+
+    def lines(self, k: int) -> tuple[int, _PartTest]:
+        """Tier ``k``'s retreat and dock lines: the retreat's sample count and their test."""
+        if self.straight is not None:
+            return self.straight.lines(k)
+        while len(self._lines) <= k:
+            path = self.path
+            if len(self._lines) == 0:
+                retreat, dock = path.retreat, path.dock
+            else:
+                retreat = dense_line(path.poses[0], path.poses[1], path.q_key[0], guide=path.retreat)
+                dock = dense_line(path.poses[2], path.poses[3], path.q_key[2], guide=path.dock)
+            # the approach (the retreat line played backwards) happens with the module in place
+            part = _lines_part(retreat, dock, self.in_foot, CANONICAL_BASE, self.source)
+            self._lines.append((len(retreat), part))
+        return self._lines[k]
+
+    def lines_blocked(self, occupied: frozenset[int]) -> bool:
+        """Whether the coarse lines collide among ``occupied`` (then so does every detour)."""
+        part = self.lines(0)[1]
+        return part.blocked(occupied) or not part.intrinsic()
 
     def tier(self, k: int) -> _PathTest:
         """The test of tier 0 (coarse samples) or 1 (every dense sample)."""
         while len(self.tiers) <= k:
-            self.tiers.append(self._compute(len(self.tiers)))
+            n = len(self.tiers)
+            swing = self.swing[:: max(1, len(self.swing) // 40)] if n == 0 else self.swing
+            n_retreat, lines = self.lines(n)
+            self.tiers.append(_PathTest(lines, n_retreat, swing, self.in_foot, CANONICAL_BASE))
         return self.tiers[k]
-
-    def _compute(self, k: int) -> _PathTest:
-        P, path = CANONICAL_BASE, self.path
-        if k == 0:
-            qs = (path.retreat, self.swing[:: max(1, len(self.swing) // 40)], path.dock)
-            approach = path.retreat
-        else:
-            qs = (
-                dense_line(path.poses[0], path.poses[1], path.q_key[0], guide=path.retreat),
-                self.swing,
-                dense_line(path.poses[2], path.poses[3], path.q_key[2], guide=path.dock),
-            )
-            approach = qs[0]
-        # the approach (the retreat line played backwards) happens with the module in place
-        return _PathTest(qs, self.in_foot, P, approach, self.source)
 
     def free(self, occupied: frozenset[int]) -> bool:
         """Whether the path is collision-free among the canonical ``occupied`` cells (their
         :func:`_codes`)."""
         return all(self.tier(k).free(occupied) for k in (0, 1))
+
+
+#: The pitch joints (j2..j4): IK fixes them at every pose, singular ones included (j1, j5 may be free).
+_PITCH = [1, 2, 3]
+#: Slack of :func:`_travel_bounds` for the rounding of IK (far above it, far below any travel).
+_BOUND_SLACK_RAD = 1e-6
+
+
+def _travel_bounds(T_pick: np.ndarray, T_place: np.ndarray) -> np.ndarray:
+    """A lower bound on the joint travel of every Fig. 11 path of each situation (``(M, 4 rolls,
+    4, 4)`` pick and place poses; ``inf`` where no roll has IK at both ends: no path). A path passes through
+    IK solutions of its four key poses (pick, P1 a cell out along the pick normal, P2 likewise
+    above the place, place) in this order, so (triangle inequality) it travels at least the least
+    sum of the pitch joints' distances along such a chain of solutions."""
+    m = len(T_pick)
+    keys = [T_pick.reshape(-1, 4, 4), None, None, T_place.reshape(-1, 4, 4)]
+    for k, end in ((1, keys[0]), (2, keys[3])):
+        keys[k] = end.copy()
+        keys[k][:, :3, 3] += L * end[:, :3, 2]  # handling_path's P1 / P2 with d = L
+    sols = [ik_batch(T) for T in keys]
+
+    def dist(a: tuple, b: tuple) -> np.ndarray:  # (K, solution at a, solution at b)
+        d = np.abs(b[0][:, None, :, _PITCH] - a[0][:, :, None, _PITCH]).sum(-1)
+        return np.where(a[1][:, :, None] & b[1][:, None, :], d, np.inf)
+
+    best = dist(sols[0], sols[1])  # (K, start, at P1): least travel so far
+    for a, b in ((sols[1], sols[2]), (sols[2], sols[3])):
+        best = (best[:, :, :, None] + dist(a, b)[:, None, :, :]).min(axis=2)
+    bound = best.reshape(m, -1).min(axis=1) - _BOUND_SLACK_RAD
+    # inf only where the pick or the place has no IK (the inputs of _paths itself): P1 and P2 are
+    # recomputed here, and a pose at the edge of the workspace may round the other way
+    ends = (sols[0][1].any(-1) & sols[3][1].any(-1)).reshape(m, -1).any(axis=1)
+    return np.where(np.isfinite(bound), bound, np.where(ends, 0.0, np.inf))
 
 
 @dataclass(frozen=True)
@@ -323,22 +200,49 @@ class CarryOracle:
             np.linalg.norm(T_place[:, :, 0, :3, 3], axis=-1) <= reach
         )
         in_foot = _inverse(frames) @ M_s  # (G, 4, 4, 4)
-        blocks = []  # per (base, grasp): branches by (travel, roll, branch), plan_handling's order
+        heap: list[tuple] = []  # the branches of the situations computed so far, plan_handling's order
+        pending: list[tuple[float, int, bytes]] = []  # (travel bound, n, key) of the others
         for n in np.flatnonzero(near.reshape(-1)).tolist():
             key = keys[n].tobytes()
             got = self._situations.get(key)
             if got is None:
+                pending.append((0.0, n, key))
+            else:
+                heap += [(c, n, r, k, br) for c, r, k, br in got]
+        if pending:
+            b, g = np.divmod(np.array([n for _, n, _ in pending]), G)
+            bounds = _travel_bounds(T_pick[b, g], T_place[b, g]).tolist()
+            pending = sorted((lb, n, key) for lb, (_, n, key) in zip(bounds, pending, strict=True))
+        heapq.heapify(heap)
+
+        def situation(n: int, key: bytes, bound: float) -> list:
+            got = self._situations.get(key)  # another (base, grasp) of this call may have the key
+            if got is None:
                 b, g = divmod(n, G)
-                source = (CANONICAL_BASE @ T_pick[b, g, 0] @ np.array([0.0, 0.0, -_HALF, 1.0]))[:3]
-                got = sorted(
-                    (c, r, k, _Branch(c, path, sw, in_foot[g, r], source))
-                    for r in range(4)
-                    for k, (c, path, sw) in enumerate(_paths(T_pick[b, g, r], T_place[b, g, r]))
-                )
+                got = []  # no IK at the pick or the place for any roll: no branch
+                if bound < math.inf:
+                    source = (CANONICAL_BASE @ T_pick[b, g, 0] @ np.array([0.0, 0.0, -_HALF, 1.0]))[:3]
+                    got = sorted(
+                        (c, r, k, _Branch(c, path, sw, in_foot[g, r], source))
+                        for r in range(4)
+                        for k, (c, path, sw) in enumerate(_paths(T_pick[b, g, r], T_place[b, g, r]))
+                    )
                 self._situations[key] = got
-            if got:
-                blocks.append([(c, n, r, k, br) for c, r, k, br in got])
-        branches = heapq.merge(*blocks)
+            return got
+
+        def branches() -> Iterator[tuple]:
+            """Every branch in (travel, n, roll, branch) order: a situation is computed only when
+            its travel bound is below the next branch's travel (its branches cannot come first)."""
+            nxt = 0
+            while heap or nxt < len(pending):
+                while nxt < len(pending) and (not heap or pending[nxt][0] <= heap[0][0]):
+                    bound, n, key = pending[nxt]
+                    nxt += 1
+                    for c, r, k, br in situation(n, key, bound):
+                        heapq.heappush(heap, (c, n, r, k, br))
+                if heap:
+                    yield heapq.heappop(heap)
+
         others = np.delete(cells, i, axis=0)
         # the structure's other cells in the canonical frame of each base (a lattice isometry)
         canon = canonical_cells(P_bases, b_cells, others)
@@ -355,14 +259,17 @@ class CarryOracle:
 
         def generate() -> Iterator[_Candidate]:
             straight = []
-            for cost, n, r, _, br in branches:
+            for cost, n, r, _, br in branches():
                 straight.append((n, r, br))
                 if (c := candidate(cost, n, r, br)) is not None:
                     yield c
             if not self.detour:
                 return
             # then (plan_handling's second pass) their via-posture detours, in its order
-            variants = [(n, r, d) for n, r, br in straight for d in br.detours()]
+            # a detour keeps its straight path's lines: where those collide, every detour does
+            variants = [
+                (n, r, d) for n, r, br in straight if not br.lines_blocked(occ[n // G]) for d in br.detours()
+            ]
             rerouted = sorted((d.travel, k, n, r, d) for k, (n, r, d) in enumerate(variants))
             for cost, _, n, r, br in rerouted:
                 if (c := candidate(cost, n, r, br)) is not None:

@@ -32,7 +32,6 @@ from typing import Any
 
 from maniskill_recon.model.lattice import ORIGIN, Cell, cut_cells
 from maniskill_recon.model.task import Plan, Task
-from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.surface_map import SurfaceMap
 from maniskill_recon.planners.base import Deadline, PlanResult, register
 from maniskill_recon.planners.best import best
@@ -57,12 +56,14 @@ def _dist(a: Cell, b: Cell) -> float:
 
 
 class _Feasibility:
-    """``executable`` with a cache keyed by (cells, orientations, move, base node)."""
+    """``executable`` with a cache keyed by (cells, orientations, move, base node); the answers
+    themselves come from ``shared`` (the relay checks' cache), computed there when new."""
 
-    def __init__(self) -> None:
+    def __init__(self, shared: RelayChecker) -> None:
         self.cache: dict[tuple, tuple[bool, str, dict[str, Any]]] = {}
         self.refused: dict[tuple, str] = {}  # (cells, orientations, move) -> reason, for any base
         self.checks = self.hits = 0
+        self.shared = shared
 
     def __call__(self, problem: SearchProblem, s: State, step: Step, base: int | None, smap) -> tuple:
         move = problem.to_move(s, step)
@@ -75,7 +76,7 @@ class _Feasibility:
             self.hits += 1
             return (*self.cache[key], move)
         self.checks += 1
-        ok, reason, det = executable(problem.configuration(s), move, base, smap)
+        ok, reason, det = self.shared.full(problem.configuration(s), move, base)
         self.cache[key] = (ok, reason, det)
         if not ok and not reason.startswith(("no base face walkable", "the arm's base")):
             self.refused[k0] = reason
@@ -250,15 +251,18 @@ def arm_greedy(task: Task, time_limit: float | None = None, seed: int = 0) -> Pl
     ref = best(task, time_limit=FAST_SHARE * (deadline.remaining() or 0.0), seed=seed)
     carries: list[Carry] = []
     config, base, relays, reoriented, repair_checks = task.initial, None, 0, 0, 0
+    # one cache of answers for the repair, the relays and the greedy classes (each keeps its own
+    # counts and budgets: the search is the same as with separate caches, only cheaper)
+    answers = RelayChecker()
     if ref.plan is not None:
-        rep = repair(task, ref.plan, Deadline(REPAIR_SHARE * (deadline.remaining() or 0.0)))
+        rep = repair(task, ref.plan, Deadline(REPAIR_SHARE * (deadline.remaining() or 0.0)), answers)
         carries, config, base = rep.carries, rep.config, rep.base
         relays, reoriented, repair_checks = rep.relays, rep.reoriented, rep.checks
     # the search runs from the task's start with the repaired carries as its first steps, so that a
     # dead end can step back into them
     problem = SearchProblem(task)
     s = problem.initial
-    feas, check = _Feasibility(), RelayChecker()
+    feas, check = _Feasibility(answers), RelayChecker(answers)
     done: list[tuple[Step, dict]] = []
     trail = [(s, None)]  # states along ``done`` (and the base the arm stood on there)
     for c in carries:
@@ -304,6 +308,7 @@ def arm_greedy(task: Task, time_limit: float | None = None, seed: int = 0) -> Pl
         reoriented=reoriented,
         reference_moves=ref.num_moves,
         feasibility_checks=feas.checks + check.checks + repair_checks,
+        oracle_checks=answers.computed,
         cache_hits=feas.hits,
         unsatisfied=s.unsatisfied,
         backtracks=backtracks,

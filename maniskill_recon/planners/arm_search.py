@@ -313,15 +313,23 @@ def arm_aware(
     max_states: int | None = None,
 ) -> PlanResult:
     """The A* (default budget 120 s); when it neither finds a plan nor exhausts the move model
-    within :data:`SEARCH_SHARE` (above 6 modules :data:`LARGE_SEARCH_SHARE`) of the budget, the
-    greedy repair (``arm_greedy``) gets the rest.
-    ``info["method"]`` says which answered."""
+    within :data:`SEARCH_SHARE` of the budget, the greedy repair (``arm_greedy``) gets the rest.
+    Above :data:`EXACT_MODULES` modules the greedy repair goes first, with all but
+    :data:`LARGE_SEARCH_SHARE` of the budget, and the A* gets what it leaves when it finds no
+    plan: the same answers as the A* first (it answered no task of that size within its share),
+    without waiting for it. ``info["method"]`` says which answered."""
     deadline = Deadline(DEFAULT_TIME_LIMIT_S if time_limit is None else time_limit)
     budget = deadline.remaining() or 0.0
     search = ArmSearch(task, weight, max_states)
     lb = task.lower_bound()
-    share = SEARCH_SHARE if len(task.initial) <= EXACT_MODULES else LARGE_SEARCH_SHARE
-    goal, info = search.run(Deadline(share * budget))
+    greedy = None
+    if len(task.initial) > EXACT_MODULES:
+        greedy = arm_greedy(task, time_limit=(1.0 - LARGE_SEARCH_SHARE) * budget, seed=seed)
+        if greedy.plan is not None:
+            return _greedy_result(task, greedy, {}, lb, deadline)
+        goal, info = search.run(deadline)
+    else:
+        goal, info = search.run(Deadline(SEARCH_SHARE * budget))
     info.update(
         weight=search.weight, feasibility_checks=search.checks, refused=search.refused, method="astar"
     )
@@ -329,14 +337,9 @@ def arm_aware(
         if info.get("exhausted"):
             info["reason"] = f"no executable plan exists (search exhausted, {info['states']} states)"
             return PlanResult("arm_aware", None, lb, False, deadline.elapsed(), info["expanded"], info)
-        greedy = arm_greedy(task, time_limit=deadline.remaining(), seed=seed)
-        searched = {f"astar_{k}": v for k, v in info.items() if k in ("stopped", "states", "expanded")}
-        info = {**greedy.info, **searched, "method": "greedy"}
-        if greedy.plan is None:
-            info["reason"] = f"no plan found: {info.get('stopped', 'time limit')} (A* and greedy)"
-            return PlanResult("arm_aware", None, lb, False, deadline.elapsed(), greedy.expanded, info)
-        n = len(greedy.plan.moves)
-        return PlanResult("arm_aware", greedy.plan, lb, n == lb, deadline.elapsed(), greedy.expanded, info)
+        if greedy is None:
+            greedy = arm_greedy(task, time_limit=deadline.remaining(), seed=seed)
+        return _greedy_result(task, greedy, info, lb, deadline)
     nodes = _path(goal)
     plan = search.problem.to_plan([n.step for n in nodes])
     walks = [n.details["walk_steps"] for n in nodes]
@@ -346,3 +349,17 @@ def arm_aware(
     return PlanResult(
         "arm_aware", Plan(task.name, plan.moves), lower, optimal, deadline.elapsed(), info["expanded"], info
     )
+
+
+def _greedy_result(
+    task: Task, greedy: PlanResult, searched: dict[str, Any], lb: int, deadline: Deadline
+) -> PlanResult:
+    """``arm_aware``'s answer from the greedy repair's, with the A*'s counts (``searched``)."""
+    astar = {f"astar_{k}": v for k, v in searched.items() if k in ("stopped", "states", "expanded")}
+    info = {**greedy.info, **astar, "method": "greedy"}
+    if greedy.plan is None:
+        how = "A* and greedy" if searched else "greedy"
+        info["reason"] = f"no plan found: {info.get('stopped', 'time limit')} ({how})"
+        return PlanResult("arm_aware", None, lb, False, deadline.elapsed(), greedy.expanded, info)
+    n = len(greedy.plan.moves)
+    return PlanResult("arm_aware", greedy.plan, lb, n == lb, deadline.elapsed(), greedy.expanded, info)

@@ -62,25 +62,43 @@ class RepairResult:
 
 
 class RelayChecker:
-    """:func:`executable` from where the arm stands, cached by (configuration, move, base)."""
+    """:func:`executable` from where the arm stands, cached by (configuration, move, base).
 
-    def __init__(self) -> None:
-        self.cache: dict[tuple, tuple[bool, dict[str, Any]]] = {}
-        self.maps: dict[Configuration, SurfaceMap] = {}
-        self.checks = 0
+    ``shared``: another checker whose answers (and surface maps) this one reuses. Each checker
+    still counts in ``checks`` the (configuration, move, base) triples new to *it* (the budgets
+    of :func:`carry_to` are in these), so sharing changes no search, only what it costs;
+    ``computed`` (on the checker that owns the cache) counts the calls of :func:`executable` made.
+    """
 
-    def __call__(self, config: Configuration, move: Move, base: int | None) -> tuple[bool, dict[str, Any]]:
+    def __init__(self, shared: RelayChecker | None = None) -> None:
+        self.cache: dict[tuple, tuple[bool, str, dict[str, Any]]] = {} if shared is None else shared.cache
+        self.maps: dict[Configuration, SurfaceMap] = {} if shared is None else shared.maps
+        self.owner: RelayChecker = self if shared is None else shared.owner
+        self.seen: set[tuple] = set()
+        self.checks = self.computed = 0
+
+    def full(self, config: Configuration, move: Move, base: int | None) -> tuple[bool, str, dict[str, Any]]:
+        """:func:`executable`'s ``(ok, reason, details)`` (the arm anywhere when ``base`` is
+        covered)."""
         key = (config, move, base)
-        if key not in self.cache:
+        if key not in self.seen:
+            self.seen.add(key)
             self.checks += 1
+        if key not in self.cache:
+            self.owner.computed += 1
             smap = None
             if base is not None:
-                smap = self.maps.setdefault(config, SurfaceMap.build(config))
+                smap = self.maps.get(config)
+                if smap is None:
+                    smap = self.maps[config] = SurfaceMap.build(config)
                 if base not in smap.graph:  # the foothold was covered: the arm may start anew
                     base, smap = None, None
-            ok, _reason, det = executable(config, move, base, smap)
-            self.cache[key] = (ok, det)
+            self.cache[key] = executable(config, move, base, smap)
         return self.cache[key]
+
+    def __call__(self, config: Configuration, move: Move, base: int | None) -> tuple[bool, dict[str, Any]]:
+        ok, _reason, det = self.full(config, move, base)
+        return ok, det
 
 
 def _goals(task: Task, plan: Plan) -> list[tuple[int, Cell, int]]:
@@ -213,9 +231,10 @@ def _locked(config: Configuration, modules: set[int]) -> set[int]:
     return {m for m in modules if config.cells[config.ids.index(m)] in cuts}
 
 
-def repair(task: Task, plan: Plan, deadline: Deadline) -> RepairResult:
-    """Replay ``plan`` with executable carries (see the module docstring)."""
-    check = RelayChecker()
+def repair(task: Task, plan: Plan, deadline: Deadline, shared: RelayChecker | None = None) -> RepairResult:
+    """Replay ``plan`` with executable carries (see the module docstring); ``shared``: a checker
+    whose answers to reuse (:class:`RelayChecker`)."""
+    check = RelayChecker(shared)
     config, base = task.initial, None
     out = RepairResult([], config, None)
     pending = _goals(task, plan)

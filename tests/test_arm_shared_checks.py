@@ -1,0 +1,67 @@
+"""Shared answers across the relay repair and the greedy search; the greedy repair first above six
+modules."""
+
+from __future__ import annotations
+
+import pytest
+
+from maniskill_recon.assets import bundled_task
+from maniskill_recon.model.task import Plan
+from maniskill_recon.planners import arm_search
+from maniskill_recon.planners import plan as plan_with
+from maniskill_recon.planners.base import Deadline, PlanResult
+from maniskill_recon.planners.relay import RelayChecker, _goals, carry_to
+
+
+def test_a_shared_checker_counts_like_a_fresh_one_and_computes_nothing_twice():
+    task = bundled_task("line6")
+    config = task.initial
+    goals = _goals(task, plan_with(task, "best").plan)
+    first = RelayChecker()
+    goal = goals[0]
+    got = carry_to(task, config, None, goal, first, Deadline(60.0))
+    assert first.checks == first.computed > 0
+    fresh, shared = RelayChecker(), RelayChecker(first)
+    again = carry_to(task, config, None, goal, shared, Deadline(60.0))
+    alone = carry_to(task, config, None, goal, fresh, Deadline(60.0))
+    assert shared.checks == fresh.checks == first.checks  # the same budgets: the same search
+    assert first.computed == fresh.checks  # ... and the shared one computed nothing new
+    assert [c.move for c in (again or ([], ""))[0]] == [c.move for c in (alone or ([], ""))[0]]
+    assert [c.move for c in (got or ([], ""))[0]] == [c.move for c in (alone or ([], ""))[0]]
+
+
+def test_above_six_modules_the_greedy_repair_answers_first(monkeypatch: pytest.MonkeyPatch):
+    task = bundled_task("default16")
+    runs: list[float | None] = []
+    plan = Plan(task.name, [])  # the planner passes the greedy's plan on as it is
+
+    def fake_greedy(task, time_limit=None, seed=0):  # noqa: ANN001, ANN202
+        runs.append(time_limit)
+        return PlanResult("arm_greedy", plan, 0, False, 0.0, 1, {"carries": 3})
+
+    def no_search(self, deadline):  # noqa: ANN001, ANN202
+        raise AssertionError("the A* ran although the greedy repair found a plan")
+
+    monkeypatch.setattr(arm_search, "arm_greedy", fake_greedy)
+    monkeypatch.setattr(arm_search.ArmSearch, "run", no_search)
+    res = arm_search.arm_aware(task, time_limit=100.0)
+    assert res.plan is plan and res.info["method"] == "greedy"
+    assert runs == [pytest.approx(100.0 * (1 - arm_search.LARGE_SEARCH_SHARE), abs=0.5)]
+
+
+def test_above_six_modules_the_search_gets_the_rest_when_the_greedy_fails(monkeypatch: pytest.MonkeyPatch):
+    task = bundled_task("default16")
+    left: list[float] = []
+
+    def fake_greedy(task, time_limit=None, seed=0):  # noqa: ANN001, ANN202
+        return PlanResult("arm_greedy", None, 0, False, 0.0, 1, {"stopped": "no executable candidate move"})
+
+    def search(self, deadline):  # noqa: ANN001, ANN202
+        left.append(deadline.remaining())
+        return None, dict(exhausted=True, expanded=4, states=3)
+
+    monkeypatch.setattr(arm_search, "arm_greedy", fake_greedy)
+    monkeypatch.setattr(arm_search.ArmSearch, "run", search)
+    res = arm_search.arm_aware(task, time_limit=100.0)
+    assert res.plan is None and res.info["exhausted"] and "search exhausted" in res.info["reason"]
+    assert left and left[0] > 90.0  # the greedy took no time here: the A* gets the whole rest

@@ -85,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
             "robustness",
             "kinematics",
             "depth-docking",
+            "lowlevel",
             "all",
         ],
         help="which benchmark ('all': every suite not yet done at this commit, then the page)",
@@ -152,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
     from maniskill_recon.bench.depth_docking import add_arguments as add_depth_docking_arguments
 
     add_depth_docking_arguments(sb)
+    from maniskill_recon.bench.lowlevel import add_arguments as add_lowlevel_arguments
+
+    add_lowlevel_arguments(sb)
     sl = sb.add_argument_group("learning")
     sl.add_argument(
         "--methods",
@@ -236,12 +240,16 @@ def build_parser() -> argparse.ArgumentParser:
     sdm = sub.add_parser(
         "demos", help="demonstrations of the ManiSkill tasks (ManiSkill .h5 + .json trajectories)"
     )
-    sdm.add_argument("action", choices=["generate", "bench"], help="write a dataset, or time the generator")
+    sdm.add_argument(
+        "action",
+        choices=["generate", "bench", "clip"],
+        help="write a dataset, time the generator, or film one episode (--out FILE.mp4)",
+    )
     sdm.add_argument(
         "--env", default="SpacecraftHandling-v1", choices=["SpacecraftHandling-v1", "SpacecraftWalkStep-v1"]
     )
     sdm.add_argument("--count", type=int, default=100, help="episodes (seeds SEED .. SEED+COUNT-1)")
-    sdm.add_argument("--out", help="dataset folder (generate; resumes where it stopped)")
+    sdm.add_argument("--out", help="dataset folder (generate; resumes where it stopped), or the clip's mp4")
     sdm.add_argument(
         "--task", help="task spec: a name, file, folder, or JSON ({'scramble': ...}, {'random': n})"
     )
@@ -348,6 +356,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from maniskill_recon.bench.depth_docking import run_depth_docking_bench
 
         return run_depth_docking_bench(args, sys.argv)
+    if args.suite == "lowlevel":
+        from maniskill_recon.bench.lowlevel import run_lowlevel_bench
+
+        return run_lowlevel_bench(args, sys.argv)
     if args.suite == "all":  # --quick: shorter suites into leaderboard-quick, never into leaderboard
         from maniskill_recon.bench.all import QUICK_DIR, run_all
 
@@ -458,8 +470,22 @@ def _cmd_demos(args: argparse.Namespace) -> int:
     if args.count < 1 or args.chunk < 1 or args.workers < 1:
         got = f"{args.count}, {args.chunk}, {args.workers}"
         raise ReconError(f"--count, --chunk and --workers must be at least 1 (got {got})")
-    if args.action == "generate" and not args.out:
-        raise ReconError("demos generate needs --out DIR")
+    if args.action in ("generate", "clip") and not args.out:
+        raise ReconError(
+            f"demos {args.action} needs --out {'DIR' if args.action == 'generate' else 'FILE.mp4'}"
+        )
+    if args.action == "clip":
+        from maniskill_recon.render.task_clip import task_clip
+        from maniskill_recon.sim.demos import parse_task_spec
+
+        task = parse_task_spec(args.task)
+        info = task_clip(args.env, args.seed, args.out, env_kwargs=None if task is None else {"task": task})
+        print(
+            f"{info.env_id} episode {info.seed}: {info.steps} control steps, success {info.success}; "
+            f"{info.video.frames} frames ({info.video.seconds:.1f} s at {info.video.speedup:.1f}x) "
+            f"-> {info.video.path}"
+        )
+        return EXIT_OK if info.success else EXIT_BAD_PLAN
     from maniskill_recon.sim.demos import benchmark_demos, generate_demos, parse_task_spec  # loads SAPIEN
 
     task = parse_task_spec(args.task)

@@ -96,3 +96,25 @@ def test_arm_bench_keeps_each_solved_task_and_plan_as_files():
     task, plan = task_from_dict(row["files"]["task"]), plan_from_dict(row["files"]["plan"])
     assert task.initial == bundled_task("example-L4").initial and len(plan.moves) == row["carries"]
     assert check_plan(task, plan).ok
+
+
+def test_arm_bench_planners_default_to_the_search_and_refuse_lattice_planners():
+    import pytest
+
+    from maniskill_recon.bench.arm_planning import arm_planners
+    from maniskill_recon.bench.planning import DEFAULT_PLANNERS
+    from maniskill_recon.model.errors import ReconError
+
+    assert arm_planners(DEFAULT_PLANNERS) == ["arm_aware"]
+    assert arm_planners("arm_aware,il_a3c_arm") == ["arm_aware", "il_a3c_arm"]
+    with pytest.raises(ReconError, match="unknown planner\\(s\\) best"):
+        arm_planners("il_a3c_arm,best")
+
+
+def test_arm_bench_rows_name_their_planner():
+    from maniskill_recon.assets import bundled_task
+    from maniskill_recon.bench.arm_planning import run_task, summarise
+
+    row = run_task(bundled_task("example-L4"), 30.0, "kinematic", execute=False, planner="il_a3c_arm")
+    assert row["planner"] == "il_a3c_arm" and row["solved"] and row["replay_executable"]
+    assert summarise("bundled", [row], "il_a3c_arm")["planner"] == "il_a3c_arm"

@@ -8,7 +8,8 @@ Suites (``--tasks-per-suite`` tasks each, seeded by ``--seed``):
 * ``reshape16``: random 16-module reshapes (random start, random target);
 * ``small``: random reshapes of 4 to 6 modules.
 
-Each task is planned with ``arm_aware`` under ``--time-limit``; a plan is replayed with the arm's base
+Each task is planned with each of ``--planners`` (default ``arm_aware``; see :data:`PLANNERS`) under
+``--time-limit``; a plan is replayed with the arm's base
 tracked (every move must be executable) and then executed by
 :func:`~maniskill_recon.sim.execute.execute_plan` (carries simulated; walks planned and simulated for
 the bundled suite unless ``--bundled-walking kinematic``, planned only elsewhere). Per suite: solved %, proven
@@ -30,6 +31,7 @@ from tqdm import tqdm
 
 from maniskill_recon.assets import bundled_task, default_task
 from maniskill_recon.bench.provenance import provenance, write_tables
+from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.files import plan_to_dict, task_to_dict, write_json_atomic
 from maniskill_recon.model.generators import random_task, random_types, scramble
 from maniskill_recon.model.task import Task
@@ -37,6 +39,9 @@ from maniskill_recon.motion.feasibility import count_executable
 from maniskill_recon.planners import plan
 
 SUITES = ("bundled", "scramble16", "unseen16", "reshape16", "small")
+#: Planners whose plans are meant for the arm: the search and the released policies restricted to
+#: executable moves (``recon bench arm --planners``; the lattice planners' plans mostly are not).
+PLANNERS = ("arm_aware", "arm_greedy", "il_arm", "il_a3c_arm")
 
 
 def suite_tasks(suite: str, count: int, seed: int, bundled: Sequence[str]) -> list[Task]:
@@ -69,12 +74,18 @@ def suite_tasks(suite: str, count: int, seed: int, bundled: Sequence[str]) -> li
 
 
 def run_task(
-    task: Task, time_limit: float, walking: str, execute: bool = True, exec_time_limit: float | None = None
+    task: Task,
+    time_limit: float,
+    walking: str,
+    execute: bool = True,
+    exec_time_limit: float | None = None,
+    planner: str = "arm_aware",
 ) -> dict[str, Any]:
-    """Plan one task with ``arm_aware``, replay it with base tracking, execute it (stopped after
-    ``exec_time_limit`` wall seconds)."""
-    res = plan(task, "arm_aware", time_limit=time_limit)
+    """Plan one task with ``planner`` (one of :data:`PLANNERS`), replay it with base tracking,
+    execute it (stopped after ``exec_time_limit`` wall seconds)."""
+    res = plan(task, planner, time_limit=time_limit)
     row: dict[str, Any] = dict(
+        planner=planner,
         task=task.name,
         modules=task.num_modules,
         lb=task.lower_bound(),
@@ -111,8 +122,8 @@ def run_task(
     return row
 
 
-def summarise(suite: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """One table row per suite."""
+def summarise(suite: str, rows: list[dict[str, Any]], planner: str = "arm_aware") -> dict[str, Any]:
+    """One table row per suite and planner."""
     n = len(rows)
     solved = [r for r in rows if r["solved"]]
     times = [r["plan_s"] for r in rows]
@@ -120,6 +131,7 @@ def summarise(suite: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
     ratio = [r["carries"] / r["lb"] for r in solved if r["lb"]]
     return dict(
         suite=suite,
+        planner=planner,
         tasks=n,
         solved_pct=100.0 * len(solved) / n if n else None,
         impossible_pct=100.0 * sum(r["impossible"] for r in rows) / n if n else None,
@@ -133,6 +145,19 @@ def summarise(suite: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
     )
 
 
+def arm_planners(text: str) -> list[str]:
+    """``--planners`` for this bench: the CLI's default (the lattice planners) means ``arm_aware``;
+    a planner whose plans are not meant for the arm is a one-line error."""
+    from maniskill_recon.bench.planning import DEFAULT_PLANNERS
+
+    names = ["arm_aware"] if text == DEFAULT_PLANNERS else [p.strip() for p in text.split(",") if p.strip()]
+    if bad := [p for p in names if p not in PLANNERS]:
+        raise ReconError(
+            f"recon bench arm: unknown planner(s) {', '.join(bad)} (choose from {', '.join(PLANNERS)})"
+        )
+    return names
+
+
 def run_arm_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
     bundled = [t for t in args.exec_tasks.split(",") if t]
     if args.quick:
@@ -140,23 +165,33 @@ def run_arm_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int
         print(row)
         return 0 if row["solved"] and row.get("executed") else 1
     suites = [s for s in args.suites.split(",") if s]
+    planners = arm_planners(args.planners)
     per_task: dict[str, list[dict[str, Any]]] = {}
     table = []
     for suite in suites:
         tasks = suite_tasks(suite, args.tasks_per_suite, args.seed, bundled)
         walking = args.bundled_walking if suite == "bundled" else "kinematic"
-        rows = []
-        for task in tqdm(tasks, desc=suite):
-            rows.append(run_task(task, args.time_limit, walking, exec_time_limit=args.exec_time_limit))
-            tqdm.write(
-                json.dumps({k: v for k, v in rows[-1].items() if k not in ("reason", "files")}, default=str)
-            )
-        per_task[suite] = rows
-        table.append(summarise(suite, rows))
-        print(table[-1], flush=True)
+        per_task[suite] = []
+        for planner in planners:
+            rows = []
+            for task in tqdm(tasks, desc=f"{suite} {planner}"):
+                rows.append(
+                    run_task(
+                        task, args.time_limit, walking, exec_time_limit=args.exec_time_limit, planner=planner
+                    )
+                )
+                tqdm.write(
+                    json.dumps(
+                        {k: v for k, v in rows[-1].items() if k not in ("reason", "files")}, default=str
+                    )
+                )
+            per_task[suite] += rows
+            table.append(summarise(suite, rows, planner))
+            print(table[-1], flush=True)
     bundled_walks = "simulated" if args.bundled_walking == "physical" else "planned only"
     notes = (
-        "arm_aware per task under the time limit; solved = an executable plan reaching the target "
+        f"{', '.join(planners)} per task under the time limit (the *_arm planners: the released policy, "
+        "greedy over the moves the arm can carry out); solved = an executable plan reaching the target "
         "(replayed with the arm's base tracked); impossible = the A* exhausted its move model; "
         "carries_per_lb = mean over solved tasks; executed = the plan executed in SAPIEN (carries "
         f"simulated with the dynamic payload; walks {bundled_walks} for the bundled suite, planned only "

@@ -37,9 +37,11 @@ class ArmTracker:
         self.task = task
         self.base: int | None = None
         self._cache: dict[tuple, tuple[bool, int | None]] = {}
+        self._smaps: tuple[tuple, SurfaceMap] | None = None  # the last configuration's map
+        self._entries: dict | None = None  # target entries by cell
 
     def reset(self, task: Task) -> None:
-        self.task, self.base = task, None
+        self.task, self.base, self._entries = task, None, None
 
     def observation(self) -> np.ndarray:
         """``(2,)`` int64: (module position, local face) of foot_a's face, or (-1, -1)."""
@@ -55,30 +57,43 @@ class ArmTracker:
     def _smap(self, config: Configuration) -> SurfaceMap | None:
         if self.base is None:
             return None
-        smap = SurfaceMap.build(config)
+        key = (config.cells, config.orientations)
+        if self._smaps is None or self._smaps[0] != key:
+            self._smaps = (key, SurfaceMap.build(config))
+        smap = self._smaps[1]
         if self.base not in smap.graph:  # the foothold was covered: the arm may start anew
             self.base = None
             return None
         return smap
+
+    def orientations(self, config: Configuration, i: int, j: int, k: int) -> list[int]:
+        """The orientations the mask considers for module position ``i`` docked on ``j``'s local face
+        ``k``: its own, and that of the target entry of its type in the destination cell."""
+        if self._entries is None:
+            self._entries = {e.cell: e for e in self.task.target.entries}
+        d = DIRECTION_TUPLES[ROTATION_FACES[config.orientations[j]][k]]
+        entry = self._entries.get(tuple(a + b for a, b in zip(config.cells[j], d, strict=True)))
+        options = {config.orientations[i]}
+        if entry is not None and entry.type == config.types[i] and entry.orientation is not None:
+            options.add(entry.orientation)
+        return sorted(options)
 
     def mask(self, config: Configuration, legal: np.ndarray) -> np.ndarray:
         """Flat ``(N * N * 6 * 24,)`` bool: the ``legal`` (N, N, 6) moves the arm can execute."""
         n = len(config)
         out = np.zeros(n * n * FACES * NUM_ORIENTATIONS, dtype=bool)
         smap = self._smap(config)
-        entries = {e.cell: e for e in self.task.target.entries}
         for i, j, k in zip(*np.nonzero(legal), strict=True):
-            d = DIRECTION_TUPLES[ROTATION_FACES[config.orientations[j]][k]]
-            dest = tuple(a + b for a, b in zip(config.cells[j], d, strict=True))
-            entry = entries.get(dest)
-            options = {config.orientations[i]}
-            if entry is not None and entry.type == config.types[i] and entry.orientation is not None:
-                options.add(entry.orientation)
-            for o in sorted(options):
+            for o in self.orientations(config, int(i), int(j), int(k)):
                 move = Move.make(config.ids[i], config.ids[j], int(k), o)
                 if self._check(config, move, smap)[0]:
                     out[encode(n, int(i), int(j), int(k), o)] = True
         return out
+
+    def executable(self, config: Configuration, move: Move) -> tuple[bool, int | None]:
+        """Whether the arm can do ``move`` from its base, and the surface-map node it does it from
+        (its next base); nothing changes."""
+        return self._check(config, move, self._smap(config))
 
     def apply(self, config: Configuration, move: Move) -> bool:
         """Whether the arm can do ``move``; if so its base moves to the face it was done from."""

@@ -9,6 +9,7 @@ from maniskill_recon.planners import (  # noqa: F401  (registration)
     constructive,
     greedy,
     policy,
+    policy_arm,
 )
 from maniskill_recon.planners.base import PLANNERS, PlanResult, plan
 

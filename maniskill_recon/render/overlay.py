@@ -23,7 +23,9 @@ def overlay_lines(
     ctx: Context, t: float, speedup: float, task_name: str, walking: str = "physical"
 ) -> list[str]:
     """The overlay's text for a frame at simulated time ``t`` (s)."""
-    if ctx.move < 0:
+    if ctx.moves_total == 0:  # one episode on its own (a task's clip), not a plan
+        head = f"{task_name}: one episode"
+    elif ctx.move < 0:
         head = f"{task_name}: before move 1/{ctx.moves_total}"
     elif ctx.phase == "done":
         head = f"{task_name}: {ctx.carries_done}/{ctx.moves_total} moves done"

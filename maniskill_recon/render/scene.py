@@ -48,8 +48,10 @@ class SceneRenderer:
         cfg = task.initial
         self.colors: dict[str, RGB] = palette(cfg.types)
         self.types = dict(zip(cfg.ids, cfg.types, strict=True))
-        # ManiSkill sets these process-wide for its own cameras (uint8 colour for some shaders)
-        sapien.render.set_camera_shader_dir("default")
+        # ManiSkill sets these process-wide for its own cameras (uint8 colour for some shaders).
+        # "minimal" (forward shading) draws these lit, untextured boxes as "default" does at less
+        # than half its cost on a CPU rasteriser, which is most of a video's rendering time.
+        sapien.render.set_camera_shader_dir("minimal")
         sapien.render.set_picture_format("Color", "r32g32b32a32sfloat")
         scene = self.scene = sapien.Scene()
         scene.set_ambient_light([0.35, 0.35, 0.38])

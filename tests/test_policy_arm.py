@@ -1,0 +1,61 @@
+"""The released policy restricted to the moves the walking arm can carry out (``il_a3c_arm``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from maniskill_recon.assets import bundled_task
+from maniskill_recon.envs.action_layout import decode
+from maniskill_recon.envs.arm_mask import ArmTracker
+from maniskill_recon.envs.single import move_mask
+from maniskill_recon.model.moves import Move
+from maniskill_recon.motion.feasibility import count_executable
+from maniskill_recon.planners import plan
+from maniskill_recon.planners.policy import _obs, load_policy
+from maniskill_recon.planners.policy_arm import policy_arm_greedy
+
+
+def test_plan_is_executable_and_reaches_the_target() -> None:
+    task = bundled_task("example-L4")
+    res = plan(task, "il_a3c_arm", time_limit=60)
+    assert res.plan is not None
+    config = task.initial
+    for move in res.plan.moves:
+        config = config.apply(move)
+    assert task.target.is_reached(config)
+    counted = count_executable(task, res.plan)
+    assert counted["executable"] == len(res.plan.moves) > 0
+    assert res.info["oracle_checks"] >= len(res.plan.moves)
+
+
+def test_lazy_choice_equals_argmax_over_the_full_arm_mask() -> None:
+    task = bundled_task("line6")
+    model = load_policy("il_a3c")
+    config = task.initial
+    with torch.no_grad():
+        logits = model.policy_logits(_obs(task, config))[0].numpy()
+    full = ArmTracker(task).mask(config, move_mask(config))
+    assert full.any() and not full.all()
+    expected = int(np.argmax(np.where(full, logits, -np.inf)))
+    res = policy_arm_greedy(task, model, "il_a3c_arm", time_limit=60)
+    moves = (res.plan or res.info["partial_plan"]).moves
+    i, j, k, o = decode(len(config), expected)
+    assert moves[0] == Move.make(config.ids[i], config.ids[j], k, o)
+
+
+def test_refused_moves_are_never_taken(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Positive control for the filter: refuse the policy's own first choice and it must not appear."""
+    task = bundled_task("example-L4")
+    model = load_policy("il_a3c")
+    free = policy_arm_greedy(task, model, "il_a3c_arm", time_limit=60)
+    banned = (free.plan or free.info["partial_plan"]).moves[0]
+    real = ArmTracker.executable
+
+    def refusing(self: ArmTracker, config, move):  # noqa: ANN001, ANN202
+        return (False, None) if move == banned else real(self, config, move)
+
+    monkeypatch.setattr(ArmTracker, "executable", refusing)
+    res = policy_arm_greedy(task, model, "il_a3c_arm", time_limit=60)
+    assert banned not in (res.plan or res.info["partial_plan"]).moves

@@ -114,6 +114,11 @@ def test_a_free_bus_carry_docks_in_the_bus_frame_and_moves_the_bus() -> None:
     drift, turn = bus.drift()
     assert drift > 1.0 and turn > 0.1  # a 45 kg module swung around a 775 kg bus turns it
     assert res["momentum_ratio"] < 3e-4
+    # the held module carries far more momentum than any link: the drift against it is smaller
+    assert res["peak_body_momentum"] > 10.0 * res["peak_link_momentum"]
+    assert res["body_momentum_ratio"] <= res["momentum_ratio"]  # each episode's body peak >= link peak
+    assert res["body_momentum_ratio"] < 1e-4
+    assert max(c["body_momentum_ratio"] for _, c in bus.history) == bus.summary()["body_momentum_ratio"] > 0.0
     # the module's reported pose is in the final bus frame: its error there is the dock error
     n = setup.module_index
     assert np.linalg.norm(res["poses"][n][:3, 3] - setup.goal_pose[:3, 3]) * 1e3 == pytest.approx(

@@ -18,6 +18,7 @@ from mani_skill.utils.structs import Link
 
 from maniskill_recon.assets import ASSETS_DIR
 from maniskill_recon.kinematics.constants import JOINT_EFFORT_NM, JOINT_NAMES, JOINT_VELOCITY_RAD_S
+from maniskill_recon.sim.fast_reads import fast_drive_writes
 
 #: Resolved like :mod:`maniskill_recon.assets` (``RECON_ASSETS`` overrides the source-tree folder).
 WALKER5_URDF_PATH = ASSETS_DIR / "robots" / "walker5" / "walker5.urdf"
@@ -101,6 +102,15 @@ class Walker5(BaseAgent):
             ),
         )
         return {mode: dict(arm=config) for mode, config in modes.items()}
+
+    def set_control_mode(self, control_mode: str | None = None) -> None:
+        """ManiSkill's, with the new controller's drive targets written to PhysX directly (the
+        same float32 values: :func:`~maniskill_recon.sim.fast_reads.fast_drive_writes`)."""
+        created = (control_mode or self._default_control_mode) not in self.controllers
+        super().set_control_mode(control_mode)
+        if created:
+            for controller in getattr(self.controller, "controllers", {}).values():
+                fast_drive_writes(controller)
 
     def _after_init(self) -> None:
         # Handles on the two docking feet (their link frames are the kinematics' foot frames).

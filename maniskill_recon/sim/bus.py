@@ -167,7 +167,8 @@ class BusTracker:
         v, w = np.asarray(end["bus_twist"][:3]), np.asarray(end["bus_twist"][3:])
         self.v, self.w = R.T @ v, R.T @ w
         self.pose = self.pose @ T
-        check = {k: float(end[k]) for k in ("momentum_drift", "peak_link_momentum", "momentum_ratio")}
+        keys = ("momentum_drift", "peak_link_momentum", "momentum_ratio", "body_momentum_ratio")
+        check = {k: float(end[k]) for k in keys if k in end}
         self.history.append((self.pose.copy(), check))
 
     def pose_after(self, episodes: int) -> np.ndarray:
@@ -183,8 +184,8 @@ class BusTracker:
         return float(np.linalg.norm(moved)) * 1e3, math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
     def summary(self, a: int = 0, b: int | None = None) -> dict[str, float]:
-        """``bus_drift_mm``, ``bus_rotation_deg`` and the worst ``momentum_ratio`` (with its drift,
-        kg m/s) of episodes ``a`` to ``b``."""
+        """``bus_drift_mm``, ``bus_rotation_deg``, the worst ``momentum_ratio`` (with its drift,
+        kg m/s) and the worst ``body_momentum_ratio`` of episodes ``a`` to ``b``."""
         b = len(self.history) if b is None else b
         drift, turn = self.drift(a, b)
         checks = [c for _, c in self.history[a:b]]
@@ -194,6 +195,7 @@ class BusTracker:
             bus_rotation_deg=turn,
             momentum_ratio=0.0 if worst is None else worst["momentum_ratio"],
             momentum_drift=0.0 if worst is None else worst["momentum_drift"],
+            body_momentum_ratio=max((c.get("body_momentum_ratio", 0.0) for c in checks), default=0.0),
         )
 
 

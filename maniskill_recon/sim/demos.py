@@ -27,6 +27,7 @@ import numpy as np
 
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.files import write_json_atomic
+from maniskill_recon.sim.scene_gc import frozen_between_scenes
 
 CONTROL_MODE = "pd_joint_pos"
 DEMO_ENVS = ("SpacecraftHandling-v1", "SpacecraftWalkStep-v1")
@@ -75,28 +76,30 @@ def _record_chunk(
 
     tmp = Path(tempfile.mkdtemp(prefix=".chunk-", dir=final.parent))
     try:
-        env = RecordEpisode(
-            make_demo_env(env_id, task, obs_mode),
-            output_dir=str(tmp),
-            trajectory_name="chunk",
-            save_video=False,
-            save_on_reset=False,
-            record_reward=True,
-        )
-        stats: dict[str, Any] = dict(episodes=0, failed=0, steps=0, failures=[])
-        try:
-            for seed in seeds:
-                ok, steps, outcome = play_scripted(env, seed)
-                env.flush_trajectory(save=ok)
-                stats["episodes"] += 1
-                stats["failed"] += int(not ok)
-                stats["steps"] += steps
-                if not ok:
-                    stats["failures"].append([seed, outcome])
-                if bar is not None:
-                    bar.update(1)
-        finally:
-            env.close()
+        # every episode reconfigures: its collection need not walk the oracle's memo again
+        with frozen_between_scenes():
+            env = RecordEpisode(
+                make_demo_env(env_id, task, obs_mode),
+                output_dir=str(tmp),
+                trajectory_name="chunk",
+                save_video=False,
+                save_on_reset=False,
+                record_reward=True,
+            )
+            stats: dict[str, Any] = dict(episodes=0, failed=0, steps=0, failures=[])
+            try:
+                for seed in seeds:
+                    ok, steps, outcome = play_scripted(env, seed)
+                    env.flush_trajectory(save=ok)
+                    stats["episodes"] += 1
+                    stats["failed"] += int(not ok)
+                    stats["steps"] += steps
+                    if not ok:
+                        stats["failures"].append([seed, outcome])
+                    if bar is not None:
+                        bar.update(1)
+            finally:
+                env.close()
         os.replace(tmp / "chunk.h5", final.with_suffix(".h5"))
         os.replace(tmp / "chunk.json", final.with_suffix(".json"))
         write_json_atomic(final.with_suffix(".stats.json"), stats)  # last: marks the chunk complete

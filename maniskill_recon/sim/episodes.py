@@ -29,6 +29,7 @@ from maniskill_recon.motion.trajectory import _sample_times, quintic, quintic_ev
 from maniskill_recon.motion.walking import ArmState, Run, Swing, WalkError
 from maniskill_recon.render.recorder import Recorder
 from maniskill_recon.sim.bus import BusTracker
+from maniskill_recon.sim.fast_reads import MatrixMemo, pose_of, raw_pose_of
 from maniskill_recon.sim.handling_env import SpacecraftHandlingEnv
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
 
@@ -67,7 +68,9 @@ def track(
     # foot_b's path in foot_a's frame: the same on a fixed structure, and on a free one the path
     # relative to the structure (foot_a is welded to it)
     planned = fk_batch(targets[:, :5].astype(float))[:, :3, 3]
-    foot = _foot_b_in_foot_a(u)
+    moving = np.linalg.norm(planned[1:] - planned[:-1], axis=1) > 1e-12  # the path's segments
+    foot_b_in_foot_a = _FootReader(u)
+    foot = foot_b_in_foot_a()
     module_at = u.module_at if u.free_bus else None
     momentum = _Momentum() if u.free_bus else None
     info: dict = {}
@@ -81,11 +84,11 @@ def track(
         )
         if hits:
             first = dict(max(hits, key=lambda h: h["depth_mm"]), step=steps, of_steps=len(targets))
-        p = _foot_b_in_foot_a(u)
-        deviation = max(deviation, _path_distance(p, planned, steps - 1))
+        p = foot_b_in_foot_a()
+        deviation = max(deviation, _path_distance(p, planned, steps - 1, moving))
         foot_path, foot = foot_path + float(np.linalg.norm(p - foot)), p
         if momentum is not None:
-            momentum.add(*u.momentum())
+            momentum.add(*u.momentum_check())
         if recorder is not None:
             recorder.step(u)
         if until_success and bool(terminated[0]):
@@ -113,27 +116,38 @@ def track(
     )
 
 
-def _foot_b_in_foot_a(u: Any) -> np.ndarray:
-    a = u.agent.foot_a.pose.to_transformation_matrix()[0].numpy().astype(float)
-    b = u.agent.foot_b.pose.p[0].numpy().astype(float)
-    return a[:3, :3].T @ (b - a[:3, 3])
+class _FootReader:
+    """foot_b's position in foot_a's frame now (env 0), read straight from the bodies; foot_a's
+    transform is recomputed only when foot_a moved (never, on a world-fixed structure)."""
+
+    def __init__(self, u: Any) -> None:
+        self.foot_a, self.foot_b, self.matrix = u.agent.foot_a, u.agent.foot_b, MatrixMemo()
+
+    def __call__(self) -> np.ndarray:
+        a = self.matrix(raw_pose_of(self.foot_a))
+        b = raw_pose_of(self.foot_b)[:3].astype(float)
+        return a[:3, :3].T @ (b - a[:3, 3])
 
 
 class _Momentum:
     """Total linear momentum over an episode: its drift from the first step (internal forces
-    only: it should not move) against the arm's largest link momentum."""
+    only: it should not move) against the arm's largest link momentum (``momentum_ratio``) and
+    against the largest momentum of any one body but the bus (``body_momentum_ratio``: a held
+    module's, in a carry, is some 30 times any link's; PhysX's float32 velocities of a body
+    that heavy are what the drift of a carry is made of)."""
 
     def __init__(self) -> None:
         self.first: np.ndarray | None = None
         self.last = np.zeros(3)
-        self.drift = self.peak = 0.0
+        self.drift = self.peak = self.body_peak = 0.0
 
-    def add(self, total: np.ndarray, peak: float) -> None:
+    def add(self, total: np.ndarray, peak: float, body_peak: float | None = None) -> None:
         if self.first is None:
             self.first = total
         self.last = total
         self.drift = max(self.drift, float(np.linalg.norm(total - self.first)))
         self.peak = max(self.peak, peak)
+        self.body_peak = max(self.body_peak, peak if body_peak is None else body_peak)
 
     def summary(self) -> dict[str, Any]:
         return dict(
@@ -142,6 +156,8 @@ class _Momentum:
             momentum_drift=self.drift,
             peak_link_momentum=self.peak,
             momentum_ratio=self.drift / self.peak if self.peak > 0 else 0.0,
+            peak_body_momentum=self.body_peak,
+            body_momentum_ratio=self.drift / self.body_peak if self.body_peak > 0 else 0.0,
         )
 
 
@@ -149,14 +165,16 @@ class _Momentum:
 PATH_WINDOW = 40
 
 
-def _path_distance(p: np.ndarray, path: np.ndarray, k: int) -> float:
+def _path_distance(p: np.ndarray, path: np.ndarray, k: int, moving: np.ndarray | None = None) -> float:
     """Distance from ``p`` to the planned polyline ``path`` (``(N, 3)``) near sample ``k``: how far
-    the foot is off its path (a lag along the path is no deviation from it)."""
+    the foot is off its path (a lag along the path is no deviation from it). ``moving``: which of
+    the path's ``N - 1`` segments have a length (computed here when not given; a tracked path
+    gives it once for all its steps)."""
     lo, hi = max(0, k - PATH_WINDOW), min(len(path), k + PATH_WINDOW + 1)
     a, b = path[lo : hi - 1], path[lo + 1 : hi]
     if len(a) == 0:
         return float(np.linalg.norm(p - path[k]))
-    moving = np.linalg.norm(b - a, axis=1) > 1e-12
+    moving = np.linalg.norm(b - a, axis=1) > 1e-12 if moving is None else moving[lo : hi - 1]
     d = [np.linalg.norm(path[lo:hi] - p, axis=1).min()]
     if moving.any():
         d.append(point_segment_distance(p, a[moving], b[moving]).min())
@@ -245,6 +263,8 @@ def make_env(env_id: str, render: bool | None = None, **kwargs: Any) -> gym.Env:
         robot_init_qpos_noise=0.0,  # the perturbation is applied (and planned from) here
         control_mode="pd_joint_pos_vel",
         obs_mode="none",
+        # an execution reads the info (success, errors), never a reward: none is computed
+        reward_mode=kwargs.pop("reward_mode", "none"),
         render_mode="rgb_array" if render else None,
         render_backend="cpu",
         **kwargs,
@@ -290,7 +310,7 @@ def run_carry(
                 recorder.begin(u, "carry", bus.pose)
 
             def on_face(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
-                p = env_u.in_bus(env_u.agent.foot_b.pose).p[0].numpy()
+                p = env_u.in_bus(pose_of(env_u.agent.foot_b)).p[0].numpy()
                 near = {carried} if float(np.linalg.norm(p - grasp[:3, 3])) <= DOCK_WINDOW_M else set()
                 return None, False, {**feet, "foot_b": near}
 
@@ -320,7 +340,7 @@ def run_carry(
         ends = (start, setup.goal_pose[:3, 3])
 
         def context(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
-            p = env_u.in_bus(env_u.carried.pose).p[0].numpy()
+            p = env_u.in_bus(pose_of(env_u.carried)).p[0].numpy()
             # on the retreat or dock line (a slide along the neighbours' faces), with the window
             return carried, min(float(np.linalg.norm(p - e)) for e in ends) <= L + DOCK_WINDOW_M, feet
 
@@ -360,6 +380,8 @@ def _joined(first: dict[str, Any], second: dict[str, Any]) -> dict[str, Any]:
         "momentum_drift",
         "momentum_ratio",
         "peak_link_momentum",
+        "peak_body_momentum",
+        "body_momentum_ratio",
     ):
         out[k] = max(first[k], second[k])
     out["contacts"] = contacts.merge([first["contacts"], second["contacts"]])
@@ -413,7 +435,7 @@ def swing_runner(
             land_on = module_under(config, target) if dock else None
 
             def context(env_u: Any) -> tuple[str | None, bool, dict[str, set[str]]]:
-                p = env_u.in_bus(env_u.agent.foot_b.pose).p[0].numpy()
+                p = env_u.in_bus(pose_of(env_u.agent.foot_b)).p[0].numpy()
                 near = {
                     m
                     for m, T in ((lift_from, start), (land_on, target))

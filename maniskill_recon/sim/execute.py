@@ -47,7 +47,6 @@ the simulation left it). The report JSON is written atomically.
 from __future__ import annotations
 
 import dataclasses
-import gc
 import math
 import os
 import signal
@@ -91,6 +90,7 @@ from maniskill_recon.sim.episodes import (
     run_carry,
     swing_runner,
 )
+from maniskill_recon.sim.scene_gc import frozen_between_scenes
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
 
 POS_TOL_M = SpacecraftStructureEnv.SUCCESS_POS_TOL
@@ -307,6 +307,7 @@ def _bus_totals(tracker: BusTracker) -> dict[str, Any]:
         rotation_deg=total["bus_rotation_deg"],
         momentum_ratio=total["momentum_ratio"],
         momentum_drift=total["momentum_drift"],
+        body_momentum_ratio=total["body_momentum_ratio"],
     )
 
 
@@ -355,7 +356,8 @@ def execute_plan(
     ``bus="free"``: the structure floats free (:mod:`maniskill_recon.sim.bus`); every error is
     measured in its frame, and each move reports how far it moved the bus (``bus_drift_mm`` of
     the structure's centroid, ``bus_rotation_deg``) and the worst momentum drift of its episodes
-    (``momentum_ratio``: over the arm's peak link momentum); ``report["bus"]`` has the totals.
+    (``momentum_ratio``: over the arm's peak link momentum; ``body_momentum_ratio``: over the
+    peak momentum of any one body but the bus, a carried module's); ``report["bus"]`` has the totals.
     It needs ``walking="physical"`` (the bus moves while the arm walks).
     """
     if walking not in ("physical", "kinematic"):
@@ -364,10 +366,9 @@ def execute_plan(
         raise ValueError(f"bus must be 'fixed' or 'free', not {bus!r}")
     if bus == "free" and walking != "physical":
         raise ValueError("bus='free' needs walking='physical': the spacecraft moves while the arm walks")
-    # ManiSkill runs a full gc.collect() twice per carry env; freezing what exists now (planner
-    # caches, the task) keeps those collections from walking it again for every move
-    gc.freeze()
-    try:
+    # ManiSkill runs a full gc.collect() twice per env; freezing what lives between scenes
+    # (planner caches, the task) keeps those collections from walking it again every episode
+    with frozen_between_scenes():
         return _execute_plan(
             task,
             plan,
@@ -381,8 +382,6 @@ def execute_plan(
             video_seconds,
             recorder,
         )
-    finally:
-        gc.unfreeze()
 
 
 def _execute_plan(

@@ -29,6 +29,7 @@ from maniskill_recon.motion import joint_positions
 from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.oracle import ORACLE
 from maniskill_recon.sim import reward as rewards
+from maniskill_recon.sim.fast_reads import pose_of
 from maniskill_recon.sim.handling_state import LatchState
 from maniskill_recon.sim.randomization import HandlingSampler, TaskSpec, task_source
 from maniskill_recon.sim.structure_env import (
@@ -248,6 +249,7 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
         self._stand_on = module_under_face(self.task.initial, s.base_pose)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
+        self._step_errors = None
         with torch.device(self.device):
             idx = env_idx.tolist()
             setups = [self._episodes.get(i, (None, self._scene_setup))[1] for i in idx]
@@ -294,7 +296,7 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
     def _foot_errors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """foot_b's distance to the grasp face centre, its rotation error to the nearest of the
         4 rolls of the grasp frame, and that roll's index (each ``(B,)``)."""
-        foot = self.in_bus(self.agent.foot_b.pose)  # the grasp frames are structure frames
+        foot = self.in_bus(pose_of(self.agent.foot_b))  # the grasp frames are structure frames
         dist = torch.linalg.norm(foot.p - self._grasp_pos, dim=-1)
         b = len(dist)
         # the angle to each roll's frame (quaternions: no rotation matrices per step)
@@ -356,9 +358,11 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
             self.scene.px.gpu_apply_rigid_dynamic_data()
 
     def _after_control_step(self) -> None:
+        self._step_errors = None
         if self.gpu_sim_enabled:
             self.scene._gpu_fetch_all()
-        dist, angle, roll = self._foot_errors()
+        foot_errors = self._foot_errors()
+        dist, angle, roll = foot_errors
         tol = self.DYNAMIC_LATCH_POS_TOL if self.dynamic_payload else self.LATCH_POS_TOL
         latch = ~self._grasped & ~self._docked & (dist < tol) & (angle < self.LATCH_ANGLE_TOL)
         latch &= not self.free_bus
@@ -367,7 +371,8 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
         if self.dynamic_payload and not self.free_bus and bool(latch[0]):
             self._latch()
         self._carry()
-        pos_err, ang_err = self._goal_errors()
+        goal_errors: tuple[torch.Tensor, torch.Tensor] | None = self._goal_errors()
+        pos_err, ang_err = goal_errors
         release = self._grasped & (pos_err <= self.SUCCESS_POS_TOL) & (ang_err <= self.SUCCESS_ANGLE_TOL)
         if self.dynamic_payload:
             # docked once the arm has brought the module within tolerance and it has come to rest
@@ -385,8 +390,13 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
             else:
                 cur = self.carried.pose.raw_pose
                 self.carried.set_pose(Pose.create(torch.where(release[:, None], self._goal, cur)))
+                goal_errors = None  # the module was snapped onto its target
         if self.gpu_sim_enabled:
             self.scene.px.gpu_apply_rigid_dynamic_data()
+        elif goal_errors is not None:
+            # for this step's evaluate (get_info follows at once): nothing moved since (a latch
+            # or a release changes no pose); it takes them once, then computes its own
+            self._step_errors = (foot_errors, goal_errors)
 
     def _carried_velocity_in_bus(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The carried module's linear and angular velocity relative to the structure (world
@@ -395,13 +405,13 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
         if not self.free_bus:
             return v, w
         bus = self.agent.robot.links_map["bus"]
-        T = bus.pose.to_transformation_matrix()
+        T = pose_of(bus).to_transformation_matrix()
         com = (T[:, :3, :3] @ self._tensor(self.bus_body.com)[:, None])[..., 0] + T[:, :3, 3]
         w_bus = bus.angular_velocity
-        return v - bus.linear_velocity - torch.linalg.cross(w_bus, self.carried.pose.p - com), w - w_bus
+        return v - bus.linear_velocity - torch.linalg.cross(w_bus, pose_of(self.carried).p - com), w - w_bus
 
     def _goal_errors(self) -> tuple[torch.Tensor, torch.Tensor]:
-        pose = self.in_bus(self.carried.pose)
+        pose = self.in_bus(pose_of(self.carried))
         return torch.linalg.norm(pose.p - self._goal[:, :3], dim=-1), quat_angle(pose.q, self._goal[:, 3:])
 
     # -- fail ---------------------------------------------------------------------------------
@@ -411,7 +421,7 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
         if self.gpu_sim_enabled:
             return out
         s = self.setup
-        p = self.in_bus(self.carried.pose).p[0].cpu().numpy().astype(float)
+        p = self.in_bus(pose_of(self.carried)).p[0].cpu().numpy().astype(float)
         start = self._module_poses[self.carried_index][:3].cpu().numpy().astype(float)
         near = min(float(np.linalg.norm(p - e)) for e in (start, s.goal_pose[:3, 3])) <= L + DOCK_WINDOW_M
         carried = f"module_{s.move.module}"
@@ -425,13 +435,18 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
 
     def _fail(self) -> torch.Tensor:
         """(B,) the fail conditions (see the class docstring)."""
-        far = torch.linalg.norm(self.carried.pose.p - self._base_raw[:, :3], dim=-1) > ARM_LENGTH_M + L
+        far = torch.linalg.norm(pose_of(self.carried).p - self._base_raw[:, :3], dim=-1) > ARM_LENGTH_M + L
         return self._unexpected_contact() | self._joints_at_limit() | (far & ~self._docked)
 
     # -- task interface -----------------------------------------------------------------------
+    #: The errors the last control step measured after its physics, for its own evaluate only.
+    _step_errors: tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, torch.Tensor]] | None = None
+
     def evaluate(self) -> dict[str, torch.Tensor]:
-        pos_err, ang_err = self._goal_errors()
-        foot_dist, foot_angle, _ = self._foot_errors()
+        cached, self._step_errors = self._step_errors, None
+        foot_errors, goal_errors = cached or (self._foot_errors(), self._goal_errors())
+        pos_err, ang_err = goal_errors
+        foot_dist, foot_angle, _ = foot_errors
         out = dict(
             # docked: the arm brought the module within tolerance (measured before the latch to
             # the structure)
@@ -451,13 +466,13 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
 
     def _get_obs_extra(self, info: dict) -> dict[str, torch.Tensor]:
         obs = dict(
-            foot_b_pose=self.agent.foot_b.pose.raw_pose,
+            foot_b_pose=pose_of(self.agent.foot_b).raw_pose,
             is_grasped=info["is_grasped"].float()[:, None],
             grasp_face_pos=self._grasp_pos.clone(),
             goal_pose=self._goal.clone(),
         )
         if self.obs_mode_struct.use_state:
-            obs["module_pose"] = self.carried.pose.raw_pose
+            obs["module_pose"] = pose_of(self.carried).raw_pose
         return obs
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict) -> torch.Tensor:

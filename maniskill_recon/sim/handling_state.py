@@ -30,6 +30,7 @@ class LatchState:
     _dock_pos_err: torch.Tensor
     _dock_ang_err: torch.Tensor
     _latch_pose: torch.Tensor
+    _step_errors: Any
 
     def _task_state(self) -> dict[str, torch.Tensor]:
         """What drives the dynamics besides the bodies: the latch (grasped, its roll and the
@@ -87,6 +88,7 @@ class LatchState:
         return state
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None) -> None:
+        self._step_errors = None  # what the last control step measured is no longer the state
         task = state.get("task")
         if task is not None:
             self._set_task_state(task, env_idx, before=True)

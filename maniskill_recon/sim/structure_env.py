@@ -29,9 +29,11 @@ from maniskill_recon.assets import module_mass
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD
 from maniskill_recon.model import Configuration, Task
 from maniskill_recon.motion.handling import L, pose_matrix
+from maniskill_recon.sim import scene_gc
 from maniskill_recon.sim.agent import Walker5
 from maniskill_recon.sim.bus import BusBody, Walker5Bus
 from maniskill_recon.sim.episode_mixin import EpisodeMixin
+from maniskill_recon.sim.fast_reads import drive_targets_of, pose_of
 from maniskill_recon.sim.task_setup import MESH_DIR
 
 #: A joint within this of a limit counts as at the limit (a ``fail``): the URDF stops it there.
@@ -149,7 +151,7 @@ class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
         ``JOINT_LIMIT_MARGIN_RAD``) with its drive target beyond it (a planned path may reach a
         limit, the roll joints' +-pi; pushing through it is what fails)."""
         q = self.agent.robot.get_qpos()[:, :5]
-        target = self.agent.robot.get_drive_targets()[:, :5]
+        target = drive_targets_of(self.agent.robot)[:, :5]
         if getattr(self, "_limits", None) is None:
             self._limits = tuple(self._tensor(np.array(v)) for v in zip(*JOINT_LIMITS_RAD, strict=True))
         lo, hi = self._limits
@@ -174,6 +176,17 @@ class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
             scene_config=SceneConfig(gravity=np.zeros(3), enable_tgs=not self.free_bus),
         )
 
+    #: What of ours holds the scene's objects (they keep it alive past ManiSkill's collection).
+    _SCENE_REFS = ("modules", "carried", "goal_marker", "foothold_marker", "_drive", "segmentation_id_map")
+
+    def _clear(self) -> None:
+        if scene_gc.freezing():
+            # what survives the collection is frozen: nothing may still reach the old scene
+            for name in self._SCENE_REFS:
+                self.__dict__.pop(name, None)
+        super()._clear()
+        scene_gc.after_scene_cleared()
+
     def _view(self, side: tuple[float, float, float], fov: float) -> Pose:
         """Camera from ``side`` tilted towards the base normal (where the arm stands), far enough
         that the structure and the view points fit in ``fov``."""
@@ -186,6 +199,8 @@ class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
 
     @property
     def _default_sensor_configs(self) -> list[CameraConfig]:
+        if getattr(self, "_obs_mode", None) == "none" and getattr(self, "render_mode", None) != "sensors":
+            return []  # no observation reads a camera and none is rendered (the plan executor)
         pose = self._view((1.0, -1.0, 0.3), 1.0)
         return [CameraConfig("base_camera", pose=pose, width=128, height=128, fov=1.0, near=0.01, far=100)]
 
@@ -338,7 +353,7 @@ class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
         """The structure's frame in the world (``(B,)``): the free bus's root link, or the
         identity for the world-fixed structure. Every error is measured in this frame."""
         if self.free_bus:
-            return self.agent.robot.links_map["bus"].pose
+            return pose_of(self.agent.robot.links_map["bus"])
         return Pose.create(self._tensor(np.array([0, 0, 0, 1, 0, 0, 0]))[None].repeat(self.num_envs, 1))
 
     def in_bus(self, pose: Pose) -> Pose:
@@ -369,18 +384,30 @@ class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
         """Total linear momentum (kg m/s, world, env 0) of every dynamic body (the articulation's
         links, a bus and a held module among them, and a carried module) and the largest momentum
         of one link of the arm itself."""
-        total, peak = np.zeros(3), 0.0
+        total, peak, _ = self.momentum_check()
+        return total, peak
+
+    def momentum_check(self) -> tuple[np.ndarray, float, float]:
+        """:meth:`momentum`, and the largest momentum of one body other than the bus (a link of
+        the arm, or a held or carried module: in a carry the module carries far more momentum
+        than any link, and it is the momentum the bus must take up)."""
+        total, peak, body_peak = np.zeros(3), 0.0, 0.0
         for link in self.agent.robot.links:
             body = link._bodies[0]
             p = float(body.mass) * np.asarray(body.linear_velocity, dtype=float)
             total += p
+            size = float(np.linalg.norm(p))
             if link.name in self.agent.arm_link_names:
-                peak = max(peak, float(np.linalg.norm(p)))
+                peak = max(peak, size)
+            if link.name != "bus":
+                body_peak = max(body_peak, size)
         for actor in self.modules:
             if actor is not None and not actor._bodies[0].kinematic:
                 body = actor._bodies[0]
-                total += float(body.mass) * np.asarray(body.linear_velocity, dtype=float)
-        return total, peak
+                p = float(body.mass) * np.asarray(body.linear_velocity, dtype=float)
+                total += p
+                body_peak = max(body_peak, float(np.linalg.norm(p)))
+        return total, peak, body_peak
 
     def structure_poses(self) -> list[np.ndarray]:
         """Every module's pose (4x4, configuration order) in the bus frame now: a module of a free

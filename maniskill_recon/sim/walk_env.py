@@ -24,6 +24,7 @@ from maniskill_recon.motion.handling import DOCK_WINDOW_M, L
 from maniskill_recon.motion.surface_map import SurfaceMap
 from maniskill_recon.motion.walking import plan_swing
 from maniskill_recon.sim import reward as rewards
+from maniskill_recon.sim.fast_reads import pose_of
 from maniskill_recon.sim.randomization import TaskSpec, WalkSampler, WalkStep, dock_on, task_source
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv, module_under_face, quat_angle, raw_pose
 from maniskill_recon.sim.task_setup import resolve_task
@@ -187,7 +188,7 @@ class SpacecraftWalkStepEnv(SpacecraftStructureEnv):
 
     # -- task interface -----------------------------------------------------------------------
     def _errors(self) -> tuple[torch.Tensor, torch.Tensor]:
-        foot = self.in_bus(self.agent.foot_b.pose)  # the foothold is a structure frame
+        foot = self.in_bus(pose_of(self.agent.foot_b))  # the foothold is a structure frame
         return torch.linalg.norm(foot.p - self._target[:, :3], dim=-1), quat_angle(
             foot.q, self._target[:, 3:]
         )
@@ -199,7 +200,7 @@ class SpacecraftWalkStepEnv(SpacecraftStructureEnv):
         if self.gpu_sim_enabled or 0 not in self._feet:
             return out
         st = self._step_of(0)
-        p = self.in_bus(self.agent.foot_b.pose).p[0].cpu().numpy().astype(float)
+        p = self.in_bus(pose_of(self.agent.foot_b)).p[0].cpu().numpy().astype(float)
         start = (st.base_pose @ fk(st.init_qpos))[:3, 3]
         docking = min(np.linalg.norm(p - start), np.linalg.norm(p - st.foothold[:3, 3])) <= DOCK_WINDOW_M
         feet = dict(self._feet[0]) if docking else {"foot_a": self._feet[0]["foot_a"]}

@@ -1,0 +1,94 @@
+"""Cheap per-step reads of the CPU simulation, bit-identical to ManiSkill's own accessors.
+
+A control step of a plan's execution reads foot_b's pose, the carried module's pose and the bus
+frame several times; ManiSkill's ``Link.pose`` / ``Actor.pose`` builds each through
+``Pose.create`` (lists, ``torch.tensor`` copies, ``hstack``), and its joint drive setters convert
+every scalar target through a tensor. On the CPU backend with one env the same float32 numbers
+come straight from the SAPIEN body: :func:`pose_of` returns a ``Pose`` whose ``raw_pose`` equals
+``obj.pose.raw_pose`` exactly (same dtype, same values), and :func:`fast_drive_writes` makes a
+controller write the same float32 targets to the same PhysX joints. On the GPU backend, or with
+several envs, ManiSkill's own accessors are used.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
+from mani_skill.utils.structs import Actor, Link, Pose
+
+
+def _single_cpu(obj: Actor | Link) -> bool:
+    return len(obj._objs) == 1 and not obj.scene.gpu_sim_enabled
+
+
+def raw_pose_of(obj: Actor | Link) -> np.ndarray:
+    """``obj.pose.raw_pose[0]`` as a float32 numpy ``(7,)`` (p, wxyz) of env 0."""
+    if not _single_cpu(obj):
+        return obj.pose.raw_pose[0].cpu().numpy()
+    # a link's component knows its entity's pose; an actor's object is the entity itself
+    sp = obj._objs[0].entity_pose if isinstance(obj, Link) else obj._objs[0].pose
+    return np.concatenate([sp.p, sp.q])
+
+
+def pose_of(obj: Actor | Link) -> Pose:
+    """``obj.pose`` (a ManiSkill ``Pose``, the same values and dtype), without ``Pose.create``'s
+    conversions on the CPU backend with one env."""
+    if not _single_cpu(obj):
+        return obj.pose
+    return Pose(raw_pose=torch.from_numpy(raw_pose_of(obj))[None])
+
+
+class MatrixMemo:
+    """The 4x4 transform of a raw pose, as ManiSkill's ``Pose.to_transformation_matrix`` computes
+    it (float32 quaternion to matrix, then float64), recomputed only when the raw pose changes
+    (a root that does not move, such as foot_a on a world-fixed structure, costs one comparison a
+    step)."""
+
+    def __init__(self) -> None:
+        self._raw: np.ndarray | None = None
+        self._matrix = np.eye(4)
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        if self._raw is None or not np.array_equal(raw, self._raw):
+            mat = torch.zeros((1, 4, 4))
+            q = torch.from_numpy(np.ascontiguousarray(raw[3:]))[None]
+            mat[..., :3, :3] = quaternion_to_matrix(q)
+            mat[..., :3, 3] = torch.from_numpy(np.ascontiguousarray(raw[:3]))[None]
+            mat[..., 3, 3] = 1
+            self._raw, self._matrix = raw.copy(), mat[0].numpy().astype(float)
+        return self._matrix
+
+
+def fast_drive_writes(controller: Any) -> None:
+    """Make a ManiSkill joint controller (``PDJointPosController`` and its subclasses, the object
+    itself: ManiSkill's action conversion checks the exact class) write its position and velocity
+    targets to the PhysX joints directly on the CPU backend with one env: the same float32 values
+    ManiSkill's per-joint setters write, without their tensor conversions."""
+    art = controller.articulation
+    if art.scene.gpu_sim_enabled or len(art._objs) != 1:
+        return
+    joints = [j._objs[0] for j in controller.joints]
+
+    def write(targets: Any, attr: str) -> None:
+        values = np.asarray(torch.as_tensor(targets)[0].detach().cpu().numpy(), dtype=np.float32)
+        for joint, k in zip(joints, range(len(joints)), strict=True):
+            setattr(joint, attr, values[k : k + 1])
+
+    controller.set_drive_targets = lambda targets: write(targets, "drive_target")
+    if hasattr(controller, "set_drive_velocity_targets"):
+        controller.set_drive_velocity_targets = lambda targets: write(targets, "drive_velocity_target")
+
+
+def drive_targets_of(articulation: Any) -> torch.Tensor:
+    """``articulation.get_drive_targets()`` (``(1, dof)`` float32, the active joints' position
+    targets), read from the PhysX joints directly on the CPU backend with one env."""
+    if articulation.scene.gpu_sim_enabled or len(articulation._objs) != 1:
+        return articulation.get_drive_targets()
+    joints = articulation.__dict__.get("_recon_px_active")
+    if joints is None:  # the articulation's active joints are fixed once it is built
+        joints = [j._objs[0] for j in articulation.active_joints]
+        articulation.__dict__["_recon_px_active"] = joints
+    return torch.from_numpy(np.concatenate([j.drive_target for j in joints]))[None]

@@ -158,10 +158,21 @@ def test_bench_all_uses_the_committed_commands(capsys):
     printed = {}
     for ln in lines[1:-1]:  # "[k/n] name: recon ..." or "[k/n] name: done ..., skipped (recon ...)"
         printed[ln.split("]")[1].split(":")[0].strip()] = ln.split("recon ", 1)[1].rstrip(")")
-    stems = ("planning", "planning_scale", "arm_planning", "execution", "oracle", "robustness", "throughput")
+    stems = (
+        "planning",
+        "planning_scale",
+        "arm_planning",
+        "execution",
+        "oracle",
+        "robustness",
+        "throughput",
+        "depth_docking",
+    )
     for stem in stems:
         md = (ROOT / "leaderboard" / f"{stem}.md").read_text()
-        committed = md.split("- command: `recon ", 1)[1].split("`", 1)[0]
+        committed = (
+            md.split("- command: `recon ", 1)[1].split("`", 1)[0].replace(" --out-dir leaderboard", "")
+        )
         assert printed[stem] == committed, stem
 
 

@@ -30,7 +30,7 @@ def test_plan_is_executable_and_reaches_the_target() -> None:
     assert res.info["oracle_checks"] >= len(res.plan.moves)
 
 
-def test_lazy_choice_equals_argmax_over_the_full_arm_mask() -> None:
+def test_with_the_masks_orientations_the_choice_is_the_argmax_over_the_arm_mask() -> None:
     task = bundled_task("line6")
     model = load_policy("il_a3c")
     config = task.initial
@@ -39,7 +39,7 @@ def test_lazy_choice_equals_argmax_over_the_full_arm_mask() -> None:
     full = ArmTracker(task).mask(config, move_mask(config))
     assert full.any() and not full.all()
     expected = int(np.argmax(np.where(full, logits, -np.inf)))
-    res = policy_arm_greedy(task, model, "il_a3c_arm", time_limit=60)
+    res = policy_arm_greedy(task, model, "il_a3c_arm", time_limit=60, orientations="mask")
     moves = (res.plan or res.info["partial_plan"]).moves
     i, j, k, o = decode(len(config), expected)
     assert moves[0] == Move.make(config.ids[i], config.ids[j], k, o)
@@ -59,3 +59,16 @@ def test_refused_moves_are_never_taken(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(ArmTracker, "executable", refusing)
     res = policy_arm_greedy(task, model, "il_a3c_arm", time_limit=60)
     assert banned not in (res.plan or res.info["partial_plan"]).moves
+
+
+def test_the_policys_own_orientations_solve_line6() -> None:
+    """Restricted to the mask's two orientations per destination the policy wanders on line6; with
+    its own it reaches the target (what the published planner does)."""
+    task = bundled_task("line6")
+    model = load_policy("il_a3c")
+    own = policy_arm_greedy(task, model, "il_a3c_arm", time_limit=60)
+    assert own.plan is not None and count_executable(task, own.plan)["executable"] == len(own.plan.moves)
+    masked = policy_arm_greedy(task, model, "il_a3c_arm", time_limit=60, orientations="mask")
+    assert masked.plan is None and masked.info["stopped"] == "limit"
+    with pytest.raises(ValueError, match="orientations must be"):
+        policy_arm_greedy(task, model, "il_a3c_arm", orientations="all")

@@ -1,12 +1,18 @@
 """Learned policies restricted to the moves the walking arm can carry out.
 
-``il_a3c_arm`` and ``il_arm``: the released policy acts greedily over the arm-aware mask of
-:mod:`maniskill_recon.envs.arm_mask` instead of the lattice's legal-move mask. It is the masked
-policy, renormalised over the executable moves: at each state the actions are tried in the order of
-the policy's logits and the first one that the arm can do from where it stands (the executability
-oracle, :func:`~maniskill_recon.motion.feasibility.executable`) and that leads to a state not seen
-before is taken. Checking lazily in that order gives the same choice as masking every legal move
-first (the argmax over the masked logits) at a few oracle calls a step instead of hundreds.
+``il_a3c_arm`` and ``il_arm``: the released policy acts greedily over the moves the walking arm can
+do from where it stands, instead of every legal lattice move. It is the policy renormalised over
+the executable moves: at each state the actions are tried in the order of the policy's logits and
+the first one that the arm can do (the executability oracle,
+:func:`~maniskill_recon.motion.feasibility.executable`) and that leads to a state not seen before is
+taken, at a few oracle calls a step instead of the hundreds a full mask costs.
+
+Every orientation the policy ranks is a candidate. The env's arm-aware mask
+(:mod:`maniskill_recon.envs.arm_mask`) considers two per destination (the module's own and its
+target's) only because checking all 24 up front would cost 24 times as much; restricted to those,
+the policy wanders (line6: no plan within 4N carries, against 8 carries with its own orientations).
+With ``orientations="mask"`` the choice is the argmax over the env's masked logits (the same rule,
+:meth:`ArmTracker.orientations`).
 
 Two differences from the lattice greedy planners (:mod:`.policy`), both needed because the mask
 removes most of the policy's first choices: a state is (configuration, arm base), and a move into
@@ -27,10 +33,18 @@ from maniskill_recon.planners.policy import _obs, load_policy
 
 
 def policy_arm_greedy(
-    task: Task, model: torch.nn.Module, name: str, time_limit: float | None = None
+    task: Task,
+    model: torch.nn.Module,
+    name: str,
+    time_limit: float | None = None,
+    orientations: str = "policy",
 ) -> PlanResult:
     """``model``'s greedy roll-out over executable moves (see the module doc); on failure
-    ``info["partial_plan"]`` holds the moves made, and ``info["oracle_checks"]`` counts the calls."""
+    ``info["partial_plan"]`` holds the moves made, and ``info["oracle_checks"]`` counts the calls.
+    ``orientations``: ``"policy"`` (any orientation the policy ranks) or ``"mask"`` (only those of
+    the env's arm-aware mask, :meth:`ArmTracker.orientations`)."""
+    if orientations not in ("policy", "mask"):
+        raise ValueError(f"orientations must be 'policy' or 'mask', not {orientations!r}")
     deadline = Deadline(time_limit)
     arm = ArmTracker(task)
     config, moves = task.initial, []
@@ -53,7 +67,7 @@ def policy_arm_greedy(
             chosen = None
             for action in order[:legal].tolist():
                 i, j, k, o = decode(len(config), action)
-                if o not in arm.orientations(config, i, j, k):
+                if orientations == "mask" and o not in arm.orientations(config, i, j, k):
                     continue  # outside the arm-aware mask's move model
                 move = Move.make(config.ids[i], config.ids[j], k, o)
                 child = config.apply(move)

@@ -164,6 +164,7 @@ def test_figures_and_video_resolve_from_the_page(tmp_path: Path) -> None:
     write_results_page(LEADERBOARD, out)
     page = parse(out.read_text())
     assert any(src.endswith("videos/default16.mp4") for src in page.media)
+    assert {"handling_clip.mp4", "walkstep_clip.mp4"} <= {Path(src).name for src in page.media}
     assert sum(src.endswith(".png") for src in page.media) >= 3
     assert not any(src.endswith("index.png") for src in page.media)  # the page's own screenshot
     for src in page.media:

@@ -67,6 +67,7 @@ COLUMNS = [
     "bus_drift_mm",
     "bus_rotation_deg",
     "momentum_ratio",
+    "body_momentum_ratio",
     "reason",
 ]
 #: The runs of the arm-aware plan: (walking, bus); per-move rows for the simulated walks.
@@ -113,6 +114,7 @@ def _exec_rows(report: dict[str, Any], per_move: bool = True) -> list[dict[str, 
                 bus_drift_mm=m.get("bus_drift_mm"),
                 bus_rotation_deg=m.get("bus_rotation_deg"),
                 momentum_ratio=m.get("momentum_ratio"),
+                body_momentum_ratio=m.get("body_momentum_ratio"),
                 planner="arm_aware",
                 moves=1,
                 success=m["success"],
@@ -151,6 +153,7 @@ def _exec_rows(report: dict[str, Any], per_move: bool = True) -> list[dict[str, 
             bus_drift_mm=report["bus"].get("drift_mm"),
             bus_rotation_deg=report["bus"].get("rotation_deg"),
             momentum_ratio=report["bus"].get("momentum_ratio"),
+            body_momentum_ratio=report["bus"].get("body_momentum_ratio"),
             planner="arm_aware",
             moves=report["moves_done"],
             success=report["success"],
@@ -249,7 +252,9 @@ def run_execution_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
         "plan on a free-floating structure (one rigid body of the welded modules, the root of the arm's "
         "articulation; errors in its frame): bus_drift_mm / bus_rotation_deg, how far the move moved "
         "the structure's centroid and turned it; momentum_ratio, the largest drift of the total linear "
-        "momentum within one episode over the arm's peak link momentum in it (the target is 1e-4)."
+        "momentum within one episode over the arm's peak link momentum in it (the target is 1e-4); "
+        "body_momentum_ratio, the same drift over the largest momentum of any one body but the bus "
+        "(in a carry, the held module)."
     )
     extra = {
         "execution": reports,

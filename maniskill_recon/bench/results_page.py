@@ -30,7 +30,9 @@ ORDER = (
     "execution",
     "oracle",
     "robustness",
+    "depth_docking",
     "learning",
+    "lowlevel",
     "kinematics",
     "throughput",
 )
@@ -41,7 +43,9 @@ SECTION_NAMES = {
     "execution": "Execution in physics",
     "oracle": "Executability oracle",
     "robustness": "Robustness",
+    "depth_docking": "Depth-based docking",
     "learning": "Learning",
+    "lowlevel": "Learned low-level control",
     "kinematics": "Kinematics",
     "throughput": "Planning env throughput",
 }
@@ -214,6 +218,19 @@ def find_figures(leaderboard_dir: Path) -> list[Path]:
     return [p for p in pngs if p.name != SCREENSHOT_NAME]
 
 
+#: One scripted episode of each ManiSkill task (``recon demos clip``), shown under the video.
+CLIPS = {"handling_clip.mp4": "SpacecraftHandling-v1", "walkstep_clip.mp4": "SpacecraftWalkStep-v1"}
+
+
+def _clips(videos: Path, page_dir: Path) -> str:
+    found = [(videos / name, env) for name, env in CLIPS.items() if (videos / name).is_file()]
+    return "".join(
+        f'<figure><video controls preload="metadata" src="{_e(_rel(v, page_dir))}"></video>'
+        f"<figcaption>{_e(env)}: one randomised episode, scripted</figcaption></figure>"
+        for v, env in found
+    )
+
+
 def render_page(tables: list[Table], leaderboard_dir: Path, page_dir: Path) -> str:
     """The whole page as a string (deterministic: the same files give the same bytes)."""
     nav = [f'<a href="#{_e(t.stem)}">{_e(SECTION_NAMES.get(t.stem, t.stem))}</a>' for t in tables]
@@ -228,7 +245,7 @@ def render_page(tables: list[Table], leaderboard_dir: Path, page_dir: Path) -> s
             f'<p><a href="{_e(_rel(video, page_dir))}">default16.mp4</a> '
             "(commit, command and machine in "
             f'<a href="{_e(_rel(video.parent / "README.md", page_dir))}">videos/README.md</a>)</p>'
-            "</section>"
+            f"{_clips(video.parent, page_dir)}</section>"
         )
     if figures:
         nav.append('<a href="#figures">Figures</a>')

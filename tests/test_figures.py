@@ -113,3 +113,21 @@ def test_the_results_page_shows_the_paper_figures_first(tmp_path: Path) -> None:
     found = [p.name for p in find_figures(tmp_path)]
     assert found == [figures.NAMES["fig10"], figures.NAMES["fig12"], "a_plot.png"]
     assert set(figures.NAMES.values()) == set(PAPER_FIGURES)
+
+
+def test_the_commit_is_read_before_any_figure_is_written(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Figures in the checkout are tracked files: a commit read after writing them says "+dirty"."""
+    import maniskill_recon.bench.provenance as prov_mod
+
+    seen = []
+
+    def fake(argv):  # noqa: ANN001, ANN202
+        seen.append(sorted(p.name for p in tmp_path.iterdir()))
+        return {"commit": "abc", "command": "recon figures", "machine": "m", "date": "d"}
+
+    monkeypatch.setattr(prov_mod, "provenance", fake)
+    args = ["figures", "--task", "example-L4", "--plan", str(PLAN), "--out", str(tmp_path)]
+    assert main([*args, "--only", "fig10"]) == 0
+    assert seen == [[]]

@@ -279,6 +279,13 @@ def make_figures(
     written (what ``recon bench all`` checks to skip them)."""
     folder = Path(out)
     written = []
+    # the commit as it is before anything is written (a figure in the checkout is a tracked file:
+    # rewriting it would mark every run "+dirty")
+    prov = None
+    if argv is not None:
+        from maniskill_recon.bench.provenance import provenance
+
+        prov = provenance(argv)
     if "fig10" in only:
         written.append(fig10(task, folder))
     if "fig11" in only or "fig12" in only:
@@ -287,11 +294,10 @@ def make_figures(
             written.append(fig11(task, plan, folder))
         if "fig12" in only:
             written.append(fig12(task, plan, folder, progress, states))
-    if argv is not None:
-        from maniskill_recon.bench.provenance import provenance
+    if prov is not None:
         from maniskill_recon.model.files import write_json_atomic
 
-        prov, files = provenance(argv), {p.name for p in written}
+        files = {p.name for p in written}
         try:  # figures made earlier at the same commit (another --only) stay listed
             old = json.loads((folder / PROVENANCE_FILE).read_text())
             if old["provenance"]["commit"] == prov["commit"] and old["task"] == task.name:

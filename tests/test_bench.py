@@ -118,3 +118,11 @@ def test_arm_bench_rows_name_their_planner():
     row = run_task(bundled_task("example-L4"), 30.0, "kinematic", execute=False, planner="il_a3c_arm")
     assert row["planner"] == "il_a3c_arm" and row["solved"] and row["replay_executable"]
     assert summarise("bundled", [row], "il_a3c_arm")["planner"] == "il_a3c_arm"
+
+
+def test_planning_bench_writes_into_a_new_folder(tmp_path):
+    """`recon bench all --quick` points it at a folder that does not exist yet."""
+    out = tmp_path / "new" / "dir"
+    args = ["bench", "planning", "--planners", "greedy", "--time-limit", "0.2", "--tasks-per-suite", "1"]
+    assert main([*args, "--out-dir", str(out)]) == 0
+    assert (out / "planning.json").is_file() and (out / ".planning-runs.jsonl").is_file()

@@ -107,6 +107,8 @@ def run_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
         for p in planners
     ]
     pending = [(s, t, p, args.time_limit, args.seed, commit) for s, t, p, key in jobs if key not in done]
+    if not args.quick:
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)  # a new --out-dir
     log = None if args.quick else open(log_path, "a", encoding="utf-8")  # noqa: SIM115
     try:
         results = run_jobs(plan_record, pending, getattr(args, "ray_address", None))

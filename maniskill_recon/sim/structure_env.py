@@ -166,9 +166,10 @@ class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
     @property
     def _default_sim_config(self) -> SimConfig:
         # spacing: sub-scenes on the GPU backend must not overlap (structure plus a 2.5 m arm).
-        # A free bus uses PhysX's PGS solver: it keeps the total momentum of a carry to 9e-5 of
-        # the arm's peak link momentum where TGS (the default, kept for the fixed structure)
-        # drifts to 2e-4 (default16's first carry).
+        # A free bus uses PhysX's PGS solver: on default16's first carry it drifted half as much
+        # as TGS (the default, kept for the fixed structure); over the first 3 moves the two are
+        # alike (1.3e-3 / 1.2e-3 of the arm's peak link momentum): the drift is float32 rounding
+        # per substep, not the solver.
         return SimConfig(
             sim_freq=self.SIM_FREQ,
             control_freq=self.CONTROL_FREQ,

@@ -60,3 +60,27 @@ def test_lazy_situations_give_plan_handlings_answers_and_skip_some():
     for m, a in zip(moves[:2], answers[:2], strict=True):
         assert same_answer(a, _answer(plan_handling, config, m))
     assert all(same_answer(a, _answer(eager.plan, config, m)) for m, a in zip(moves, answers, strict=True))
+
+
+def test_a_warm_check_solves_no_travel_bound_again(monkeypatch) -> None:  # noqa: ANN001
+    """The bounds of situations a lazy check left uncomputed are kept: the second check of the same
+    moves asks for none (it took 2.7 ms instead of 1 ms when it did), with the same answers."""
+    import maniskill_recon.motion.oracle as oracle_mod
+
+    calls = []
+    real = oracle_mod._travel_bounds
+
+    def counting(picks, places):  # noqa: ANN001, ANN202
+        calls.append(len(picks))
+        return real(picks, places)
+
+    monkeypatch.setattr(oracle_mod, "_travel_bounds", counting)
+    config = bundled_task("default16").initial
+    moves = config.legal_moves()[:40:10]
+    oracle = CarryOracle()
+    first = [_answer(oracle.plan, config, m) for m in moves]
+    assert calls  # positive control: the cold checks computed bounds
+    calls.clear()
+    again = [_answer(oracle.plan, config, m) for m in moves]
+    assert calls == []
+    assert all(same_answer(a, b) for a, b in zip(first, again, strict=True))

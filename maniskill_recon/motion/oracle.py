@@ -162,6 +162,9 @@ class CarryOracle:
 
     def __init__(self, detour: bool = True) -> None:
         self._situations: dict[bytes, list] = {}
+        # travel bounds of situations not computed yet (a lazy check leaves most of them so, and
+        # a warm check would otherwise solve their IK again every time)
+        self._bounds: dict[bytes, float] = {}
         self.detour = detour
         self.checks = 0
 
@@ -210,9 +213,14 @@ class CarryOracle:
             else:
                 heap += [(c, n, r, k, br) for c, r, k, br in got]
         if pending:
-            b, g = np.divmod(np.array([n for _, n, _ in pending]), G)
-            bounds = _travel_bounds(T_pick[b, g], T_place[b, g]).tolist()
-            pending = sorted((lb, n, key) for lb, (_, n, key) in zip(bounds, pending, strict=True))
+            new = [(n, key) for _, n, key in pending if key not in self._bounds]
+            if new:
+                b, g = np.divmod(np.array([n for n, _ in new]), G)
+                for (_, key), lb in zip(
+                    new, _travel_bounds(T_pick[b, g], T_place[b, g]).tolist(), strict=True
+                ):
+                    self._bounds.setdefault(key, lb)
+            pending = sorted((self._bounds[key], n, key) for _, n, key in pending)
         heapq.heapify(heap)
 
         def situation(n: int, key: bytes, bound: float) -> list:

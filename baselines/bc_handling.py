@@ -31,6 +31,7 @@ from maniskill_recon.policies.handling_eval import QPOS, evaluate
 from maniskill_recon.policies.handling_policy import (
     ENV_ID,
     HandlingPolicy,
+    HandlingRunArgs,
     PolicyConfig,
     load_training_state,
     pos_to_delta,
@@ -44,13 +45,8 @@ DELTA_SCALE = np.full(5, 0.025)
 
 
 @dataclass
-class Args:
+class Args(HandlingRunArgs):
     exp_name: str = "bc_handling"
-    """name of the run: files go to ``runs/{exp_name}`` unless ``--run-dir`` is given"""
-    run_dir: str | None = None
-    seed: int = 1
-    """seed of the network initialisation and the batches"""
-    torch_threads: int = 1
     demos: str | None = None
     """a ManiSkill trajectory ``.h5`` (pd_joint_pos), or a folder holding one; none: generate them"""
     demo_count: int = 50
@@ -63,19 +59,8 @@ class Args:
     """gradient steps"""
     batch_size: int = 256
     learning_rate: float = 1e-3
-    hidden: int = 256
-    """MLP width (ignored with ``--resume``)"""
     checkpoint_interval: int = 1000
     """gradient steps between two checkpoints"""
-    resume: bool = False
-    """continue from ``run_dir``'s checkpoint"""
-    eval_episodes: int = 50
-    """held-out evaluation episodes (0: none)"""
-    eval_seed: int = 1_000_000
-    """first held-out episode seed"""
-    eval_max_steps: int = 1000
-    eval_workers: int = 2
-    progress: bool = True
 
 
 def find_trajectory(path: str | Path) -> Path:

@@ -48,6 +48,7 @@ from maniskill_recon.policies.handling_policy import (
     ENV_ID,
     REWARD_MODE,
     HandlingPolicy,
+    HandlingRunArgs,
     PolicyConfig,
     load_training_state,
     make_cpu_vector_env,
@@ -57,15 +58,8 @@ from maniskill_recon.policies.rollout import seed_everything, set_torch_threads,
 
 
 @dataclass
-class Args:
+class Args(HandlingRunArgs):
     exp_name: str = "ppo_handling"
-    """name of the run: files go to ``runs/{exp_name}`` unless ``--run-dir`` is given"""
-    run_dir: str | None = None
-    """folder for checkpoints, TensorBoard logs and ``summary.json``"""
-    seed: int = 1
-    """seed of the network initialisation, the action sampling, the batches and the training episodes"""
-    torch_threads: int = 1
-    """intra-op threads of the learner (0 = torch default)"""
     sim_backend: str = "physx_cpu"
     """physx_cpu (worker processes, one env each) or physx_cuda (ManiSkill's batched GPU env)"""
     num_envs: int = 2
@@ -95,21 +89,8 @@ class Args:
     target_kl: float | None = 0.1
     """stop an update's epochs early above this approximate KL"""
     reward_scale: float = 1.0
-    hidden: int = 256
-    """MLP width (ignored with ``--resume``)"""
     checkpoint_interval: int = 10
     """updates between two checkpoints"""
-    resume: bool = False
-    """continue from ``run_dir``'s checkpoint"""
-    eval_episodes: int = 50
-    """held-out evaluation episodes of the final policy (0: none)"""
-    eval_seed: int = 1_000_000
-    """first held-out episode seed (training episodes are seeded from ``--seed``, far below)"""
-    eval_max_steps: int = 1000
-    """evaluation episode limit"""
-    eval_workers: int = 2
-    """evaluation worker processes"""
-    progress: bool = True
     track: bool = False
     """write TensorBoard logs"""
 

@@ -99,6 +99,38 @@ def pos_to_delta(targets: np.ndarray, qpos: np.ndarray, scale: np.ndarray) -> np
 
 
 # -- the network -------------------------------------------------------------------------------
+@dataclass
+class HandlingRunArgs:
+    """The command-line arguments ``baselines/ppo_handling.py`` and ``bc_handling.py`` share (each
+    script's ``Args`` derives from this, adds its own fields and overrides ``exp_name`` and
+    ``checkpoint_interval``)."""
+
+    exp_name: str = "handling"
+    """name of the run: files go to ``runs/{exp_name}`` unless ``--run-dir`` is given"""
+    run_dir: str | None = None
+    """folder for checkpoints, logs and ``summary.json``"""
+    seed: int = 1
+    """seed of every random draw of the run"""
+    torch_threads: int = 1
+    """intra-op threads of the learner (0 = torch default)"""
+    hidden: int = 256
+    """MLP width (ignored with ``--resume``)"""
+    checkpoint_interval: int = 10
+    """updates (PPO) or gradient steps (BC) between two checkpoints"""
+    resume: bool = False
+    """continue from ``run_dir``'s checkpoint"""
+    eval_episodes: int = 50
+    """held-out evaluation episodes of the final policy (0: none)"""
+    eval_seed: int = 1_000_000
+    """first held-out episode seed (training episodes are seeded far below)"""
+    eval_max_steps: int = 1000
+    """evaluation episode limit"""
+    eval_workers: int = 2
+    """evaluation worker processes"""
+    progress: bool = True
+    """show progress bars"""
+
+
 @dataclass(frozen=True)
 class PolicyConfig:
     """Sizes of :class:`HandlingPolicy` (saved in the checkpoint's sidecar)."""

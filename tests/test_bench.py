@@ -118,6 +118,21 @@ def test_arm_bench_rows_name_their_planner():
     row = run_task(bundled_task("example-L4"), 30.0, "kinematic", execute=False, planner="il_a3c_arm")
     assert row["planner"] == "il_a3c_arm" and row["solved"] and row["replay_executable"]
     assert summarise("bundled", [row], "il_a3c_arm")["planner"] == "il_a3c_arm"
+    # the policy counts no walks itself: the column is the replay's count, not a missing value
+    from maniskill_recon.model.files import plan_from_dict
+    from maniskill_recon.motion.feasibility import count_executable
+
+    plan = plan_from_dict(row["files"]["plan"])
+    assert row["walking_steps"] == count_executable(bundled_task("example-L4"), plan)["walking_steps"]
+
+
+def test_arm_bench_summary_averages_only_known_walk_counts():
+    from maniskill_recon.bench.arm_planning import summarise
+
+    base = dict(solved=True, impossible=False, optimal=False, carries=2, lb=2, plan_s=1.0)
+    assert summarise("s", [dict(base, walking_steps=None)])["walking_steps"] is None
+    rows = [dict(base, walking_steps=None), dict(base, walking_steps=4)]
+    assert summarise("s", rows)["walking_steps"] == 4.0
 
 
 def test_planning_bench_writes_into_a_new_folder(tmp_path):

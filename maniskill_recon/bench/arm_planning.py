@@ -104,6 +104,10 @@ def run_task(
     row["files"] = dict(task=task_to_dict(task), plan=plan_to_dict(res.plan))
     counted = count_executable(task, res.plan)
     row["replay_executable"] = counted["executable"] == len(res.plan.moves)
+    if row["walking_steps"] is None:
+        # planners that do not count their walks (the policies): the replay's walks, which track
+        # the base the same way the search does
+        row["walking_steps"] = counted["walking_steps"]
     if execute and res.plan.moves:
         from maniskill_recon.sim.execute import execute_plan  # SAPIEN only when executing
 
@@ -137,12 +141,18 @@ def summarise(suite: str, rows: list[dict[str, Any]], planner: str = "arm_aware"
         impossible_pct=100.0 * sum(r["impossible"] for r in rows) / n if n else None,
         optimal=sum(r["optimal"] for r in solved),
         carries_per_lb=float(np.mean(ratio)) if ratio else None,
-        walking_steps=float(np.mean([r["walking_steps"] or 0 for r in solved])) if solved else None,
+        walking_steps=_mean_known([r["walking_steps"] for r in solved]),
         plan_s_median=float(np.median(times)) if times else None,
         plan_s_p95=float(np.percentile(times, 95)) if times else None,
         executed_pct=100.0 * len(executed) / len(solved) if solved else None,
         unexpected_contact_steps=sum(r.get("unexpected_contact_steps") or 0 for r in solved),
     )
+
+
+def _mean_known(values: list[float | None]) -> float | None:
+    """The mean of the known values; None when none is known (a missing count is not a zero)."""
+    known = [v for v in values if v is not None]
+    return float(np.mean(known)) if known else None
 
 
 def arm_planners(text: str) -> list[str]:

@@ -142,6 +142,30 @@ def box_box_gap(
     return np.max(np.stack(gaps), axis=0)
 
 
+#: The nine edge-pair axes ``a_i x e_j`` of :func:`cube_gap`: for each, the components ``i1, i2``
+#: of the box's frame that it mixes (as in :func:`box_box_gap`).
+_I, _J = (np.repeat(np.arange(3), 3), np.tile(np.arange(3), 3))
+_I1, _I2, _J1, _J2 = (_I + 1) % 3, (_I + 2) % 3, (_J + 1) % 3, (_J + 2) % 3
+
+
+def cube_gap(Ra: np.ndarray, d: np.ndarray, half: float) -> np.ndarray:
+    """:func:`box_box_gap` of a cube of edge ``2 half`` (rotations
+    ``Ra``, ``(N, 3, 3)``) and the axis-aligned lattice cubes at offsets ``d`` (``(N, 3)``, world)
+    from its centre: the same 15 separating axes and formulas, all in one batch."""
+    R = np.swapaxes(Ra, -1, -2)  # the cube's axes in a's frame
+    t = np.einsum("...ji,...j->...i", Ra, d)
+    absR = np.abs(R)
+    face_a = np.abs(t) - half - (half * absR).sum(-1)
+    face_b = np.abs((t[:, :, None] * R).sum(-2)) - (half * absR).sum(-2) - half
+    rij = R[:, _I, _J]
+    norm = np.sqrt(np.maximum(1.0 - rij**2, 0.0))
+    ra = half * absR[:, _I2, _J] + half * absR[:, _I1, _J]
+    rb = half * absR[:, _I, _J2] + half * absR[:, _I, _J1]
+    sep = np.abs(t[:, _I2] * R[:, _I1, _J] - t[:, _I1] * R[:, _I2, _J]) - ra - rb
+    edges = np.where(norm > 1e-6, sep / np.where(norm > 1e-6, norm, 1.0), -np.inf)
+    return np.maximum(np.maximum(face_a.max(-1), face_b.max(-1)), edges.max(-1))
+
+
 def box_box_distance(
     Ra: np.ndarray,
     pa: np.ndarray,

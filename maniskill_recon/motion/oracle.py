@@ -20,9 +20,14 @@ situations are computed lazily too: one's branches only when its travel lower bo
 (:func:`_travel_bounds`) is not above the next candidate's travel, so a yes rarely needs them all.
 A via-posture detour keeps its straight path's retreat and dock lines and shares their tests
 (:mod:`.sweeps`); the detours of a path whose lines collide are never built (they collide too).
-The answers are plan_handling's on the same geometry: ``tests/test_oracle.py`` compares both on random
-(configuration, move, base) triples; frames differ by a lattice isometry, so distances agree to
-rounding (1e-15 m), far below any threshold's resolution.
+A situation's paths (four rolls, every IK branch) come from one IK batch
+(:func:`~maniskill_recon.motion.roll_paths.roll_paths`, the same paths as plan_handling's
+``_paths``); the tests of a retreat or dock line, and its dense resampling, are kept once for
+every path with that line (:func:`~maniskill_recon.motion.sweeps._lines_part`): the carries of
+one module from one base share their retreat. The answers are plan_handling's on the same
+geometry: ``tests/test_oracle.py`` compares both on random (configuration, move, base) triples;
+frames differ by a lattice isometry, so distances agree to rounding (1e-15 m), far below any
+threshold's resolution.
 """
 
 from __future__ import annotations
@@ -39,7 +44,8 @@ from maniskill_recon.kinematics import ik_batch
 from maniskill_recon.kinematics.constants import ARM_LENGTH_M
 from maniskill_recon.model import Configuration, Move
 from maniskill_recon.model.orientation import ROTATION_FACES
-from maniskill_recon.motion.handling import HandlingSetup, L, _inv, _paths, dense_line, detours, move_options
+from maniskill_recon.motion.handling import HandlingSetup, L, _inv, dense_line, detours, move_options
+from maniskill_recon.motion.roll_paths import roll_paths
 from maniskill_recon.motion.surface_map import CANONICAL_BASE, _inverse, canonical_cells, face_frames
 from maniskill_recon.motion.sweeps import _codes, _lines_part, _PartTest, _PathTest, path_blocked_cells
 from maniskill_recon.motion.trajectory import HandlingPath
@@ -60,6 +66,8 @@ class _Branch:
     swing: np.ndarray
     in_foot: np.ndarray
     source: np.ndarray  # canonical centre of the module at the pick
+    #: the oracle's memo of line parts and dense lines, shared by every branch (see _lines_part)
+    shared: dict = field(default_factory=dict, repr=False)
     straight: _Branch | None = None
     tiers: list[_PathTest] = field(default_factory=list)
     _lines: list[tuple[int, _PartTest]] = field(default_factory=list)
@@ -69,7 +77,8 @@ class _Branch:
         """The via-posture variants of this path (:func:`~maniskill_recon.motion.handling.detours`)."""
         if self._detours is None:
             self._detours = [
-                _Branch(c, p, sw, self.in_foot, self.source, self) for c, p, sw in detours(self.path)
+                _Branch(c, p, sw, self.in_foot, self.source, self.shared, self)
+                for c, p, sw in detours(self.path)
             ]
         return self._detours
 
@@ -82,12 +91,21 @@ class _Branch:
             if len(self._lines) == 0:
                 retreat, dock = path.retreat, path.dock
             else:
-                retreat = dense_line(path.poses[0], path.poses[1], path.q_key[0], guide=path.retreat)
-                dock = dense_line(path.poses[2], path.poses[3], path.q_key[2], guide=path.dock)
+                retreat = self._dense(path.poses[0], path.poses[1], path.retreat)
+                dock = self._dense(path.poses[2], path.poses[3], path.dock)
             # the approach (the retreat line played backwards) happens with the module in place
-            part = _lines_part(retreat, dock, self.in_foot, CANONICAL_BASE, self.source)
+            part = _lines_part(retreat, dock, self.in_foot, CANONICAL_BASE, self.source, self.shared)
             self._lines.append((len(retreat), part))
         return self._lines[k]
+
+    def _dense(self, T0: np.ndarray, T1: np.ndarray, guide: np.ndarray) -> np.ndarray:
+        """:func:`~maniskill_recon.motion.handling.dense_line` of a coarse line (``guide``),
+        memoised: the carries of one module from one base share their retreat, and so on."""
+        key = b"dense" + T0.tobytes() + T1.tobytes() + guide.tobytes()
+        got = self.shared.get(key)
+        if got is None:
+            got = self.shared[key] = dense_line(T0, T1, guide[0], guide=guide)
+        return got
 
     def lines_blocked(self, occupied: frozenset[int]) -> bool:
         """Whether the coarse lines collide among ``occupied`` (then so does every detour)."""
@@ -165,6 +183,8 @@ class CarryOracle:
         # travel bounds of situations not computed yet (a lazy check leaves most of them so, and
         # a warm check would otherwise solve their IK again every time)
         self._bounds: dict[bytes, float] = {}
+        # line parts and dense lines, shared by the situations' branches (see _Branch)
+        self._shared: dict[bytes, object] = {}
         self.detour = detour
         self.checks = 0
 
@@ -231,9 +251,9 @@ class CarryOracle:
                 if bound < math.inf:
                     source = (CANONICAL_BASE @ T_pick[b, g, 0] @ np.array([0.0, 0.0, -_HALF, 1.0]))[:3]
                     got = sorted(
-                        (c, r, k, _Branch(c, path, sw, in_foot[g, r], source))
-                        for r in range(4)
-                        for k, (c, path, sw) in enumerate(_paths(T_pick[b, g, r], T_place[b, g, r]))
+                        (c, r, k, _Branch(c, path, sw, in_foot[g, r], source, self._shared))
+                        for r, paths in enumerate(roll_paths(T_pick[b, g], T_place[b, g]))
+                        for k, (c, path, sw) in enumerate(paths)
                     )
                 self._situations[key] = got
             return got

@@ -2,7 +2,16 @@
 chain and of the carried module (:class:`_Sweep`), a run of postures' tests (:class:`_PartTest`)
 and a path tier as its retreat/dock lines plus its swing (:class:`_PathTest`), the parts of
 :func:`~maniskill_recon.motion.handling._collides`'s model; used by the oracle
-(:mod:`.oracle`), which keys them on relative situations."""
+(:mod:`.oracle`), which keys them on relative situations.
+
+Most (item, cell) pairs a cold check meets are decided without the exact distance: each sweep's
+``screen`` calls a pair hit when the item reaches into the cube's inscribed ball (or a corner of
+the carried box lies deep inside it) and clear when a cheap bound already keeps it out (the
+segment beyond the cube's circumscribed ball plus the margin; six of the fifteen separating axes
+the clearance apart); only the pairs in between get the exact test, the carried box's in one
+batch (:func:`~maniskill_recon.motion.collision.cube_gap`). Both shortcuts imply the exact test's
+answer, so the answers do not change (``tests/test_oracle_fast.py`` checks each screen against
+the exact test)."""
 
 from __future__ import annotations
 
@@ -14,9 +23,9 @@ from maniskill_recon.kinematics import fk_batch
 from maniskill_recon.model.lattice import Cell
 from maniskill_recon.motion.collision import (
     box_box_distance,
-    box_box_gap,
     cell_pairs,
     cell_ranges,
+    cube_gap,
     segment_box_distance,
 )
 from maniskill_recon.motion.handling import DOCK_PENETRATION_M, DOCK_WINDOW_M, L, _links_clear_of
@@ -30,6 +39,15 @@ from maniskill_recon.motion.surface_map import (
 )
 
 _HALF = L / 2
+#: ``deep``'s thresholds, a micrometre inside the exact ones (rounding): a point this far inside
+#: a cube in every axis; two cubes' centres this near (each holds a ball of radius L/2).
+_DEEP_IN = _HALF - 1e-6
+_DEEP_APART = L - DOCK_PENETRATION_M - 1e-6
+_DEEP_CORNER = _HALF - DOCK_PENETRATION_M - 1e-6
+#: The unit cube's corners (in half extents).
+#: A cube's circumradius plus a micrometre.
+_FAR = np.sqrt(3.0) * _HALF + 1e-6
+_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
 
 
 def _codes(cells: np.ndarray) -> np.ndarray:
@@ -46,9 +64,11 @@ def _decode(codes: np.ndarray) -> np.ndarray:
 class _Sweep:
     """The cube tests of one swept model (the chain, or the carried box) along a path: per item (a
     segment at a posture, or a box pose) the integer bounds ``lo..hi`` of the cells its bounding
-    box meets, the posture it belongs to (``sample``) and ``test(items, cells) -> hit``. Cells are
-    tested only when asked about (:meth:`hits`) and each answer is kept: a check asks about the
-    structure's few cells near the path, not about every cell the path sweeps."""
+    box meets, the posture it belongs to (``sample``), ``test(items, cells) -> hit`` and
+    ``deep(items, cells)``, a few operations that imply ``test`` (the item reaches deep into the
+    cube): a cell that ``deep`` decides needs no exact test. Cells are tested only when asked about
+    (:meth:`hits`, :meth:`blocks`) and each answer is kept: a check asks about the structure's few
+    cells near the path, not about every cell the path sweeps."""
 
     def __init__(
         self,
@@ -56,37 +76,81 @@ class _Sweep:
         hi: np.ndarray,
         sample: np.ndarray,
         test: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        screen: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
     ) -> None:
-        self.lo, self.hi, self.sample, self.test = lo, hi, sample, test
+        self.lo, self.hi, self.sample, self.test, self.screen = lo, hi, sample, test, screen
         # the cells any item can meet: a cell outside is answered without testing
         self.box = (lo.min(axis=0), hi.max(axis=0)) if len(lo) else None
         self.asked: set[int] = set()
         self.hit: set[int] = set()
 
+    def _pairs(self, codes: frozenset[int]) -> tuple[np.ndarray, ...]:
+        """The cells among ``codes`` not asked about yet (codes, cells), the (item, cell index)
+        pairs that need the exact test (the item's bounds contain the cell and :attr:`screen`
+        leaves it open) and the indices of the cells that the screen finds hit."""
+        pending = np.array(sorted(codes - self.asked), dtype=np.int64)
+        none = np.zeros(0, dtype=np.int64)
+        if self.box is None:
+            return pending[:0], np.zeros((0, 3), dtype=np.int64), none, none, none
+        cells = _decode(pending)
+        near = ((self.box[0] <= cells) & (cells <= self.box[1])).all(-1)
+        pending, cells = pending[near], cells[near]
+        if not len(pending):
+            return pending, cells, none, none, none
+        inside = ((self.lo[:, None] <= cells[None]) & (cells[None] <= self.hi[:, None])).all(-1)
+        item, m = np.nonzero(inside)
+        if not len(item):
+            return pending, cells, item, m, none
+        sure, maybe = self.screen(item, cells[m])
+        hit = np.unique(m[sure])
+        keep = maybe & ~np.isin(m, hit)
+        return pending, cells, item[keep], m[keep], hit
+
+    def blocks(self, codes: frozenset[int]) -> bool:
+        """Whether the model hits one of the cells ``codes``: ``bool(hits(codes))``, except that
+        a cell the screen finds hit answers at once (the other cells stay unasked)."""
+        if self.hit & codes:
+            return True
+        if codes <= self.asked:
+            return False
+        pending, cells, item, m, sure = self._pairs(codes)
+        if len(sure):
+            found = pending[sure].tolist()
+            self.asked.update(found)
+            self.hit.update(found)
+            return True
+        return bool(self._resolve(codes, pending, cells, item, m))
+
     def hits(self, codes: frozenset[int], stride: int = 4) -> set[int]:
-        """The cell codes among ``codes`` whose cube the model hits at some posture. Two passes
-        with the same answer as one: every ``stride``-th posture first (a cell a path hits, it
-        hits at many postures), then the other pairs of the cells not hit yet."""
+        """The cell codes among ``codes`` whose cube the model hits at some posture."""
         if not codes <= self.asked:
-            pending = np.array(sorted(codes - self.asked), dtype=np.int64)
-            self.asked.update(codes)
-            if self.box is None:
-                return self.hit & codes
-            cells = _decode(pending)
-            near = ((self.box[0] <= cells) & (cells <= self.box[1])).all(-1)
-            if not near.any():
-                return self.hit & codes
-            pending, cells = pending[near], cells[near]
-            inside = ((self.lo[:, None] <= cells[None]) & (cells[None] <= self.hi[:, None])).all(-1)
-            item, m = np.nonzero(inside)
-            if len(item):
-                first = np.nonzero(self.sample[item] % stride == 0)[0]
-                hit = first[self.test(item[first], cells[m[first]])]
-                done = np.unique(m[hit])
-                rest = np.nonzero((self.sample[item] % stride != 0) & ~np.isin(m, done))[0]
-                if len(rest):
-                    hit = np.concatenate([hit, rest[self.test(item[rest], cells[m[rest]])]])
-                self.hit.update(pending[np.unique(m[hit])].tolist())
+            pending, cells, item, m, sure = self._pairs(codes)
+            self.hit.update(pending[sure].tolist())
+            return self._resolve(codes, pending, cells, item, m, stride)
+        return self.hit & codes
+
+    def _resolve(
+        self,
+        codes: frozenset[int],
+        pending: np.ndarray,
+        cells: np.ndarray,
+        item: np.ndarray,
+        m: np.ndarray,
+        stride: int = 4,
+    ) -> set[int]:
+        """The exact tests of the pairs ``item, m`` of :meth:`_pairs`; then every cell of
+        ``codes`` is answered. Two passes with the same answer as one: every ``stride``-th
+        posture first (a cell a path hits, it hits at many postures), then the other pairs of
+        the cells not hit yet."""
+        self.asked.update(codes)
+        if len(item):
+            first = np.nonzero(self.sample[item] % stride == 0)[0]
+            hit = first[self.test(item[first], cells[m[first]])]
+            done = np.unique(m[hit])
+            rest = np.nonzero((self.sample[item] % stride != 0) & ~np.isin(m, done))[0]
+            if len(rest):
+                hit = np.concatenate([hit, rest[self.test(item[rest], cells[m[rest]])]])
+            self.hit.update(pending[np.unique(m[hit])].tolist())
         return self.hit & codes
 
     def blocked(self) -> set[Cell]:
@@ -110,7 +174,18 @@ def chain_sweep(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M
         c = cells * L
         return segment_box_distance(a[item] - c, b[item] - c, _HALF) < margin
 
-    return _Sweep(lo, hi, np.arange(len(a)) // per, test)
+    d = b - a
+    dd = np.maximum((d * d).sum(-1), 1e-30)  # a hub's segment is a point
+
+    def screen(item: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # the segment's distance to the cube's centre: inside its inscribed ball it is in the
+        # cube (distance 0); beyond its circumscribed ball plus the margin it is clear of it
+        rel = cells * L - a[item]
+        t = np.clip((rel * d[item]).sum(-1) / dd[item], 0.0, 1.0)
+        dist = np.linalg.norm(rel - t[:, None] * d[item], axis=-1)
+        return dist < _DEEP_IN, dist < _FAR + margin
+
+    return _Sweep(lo, hi, np.arange(len(a)) // per, test, screen)
 
 
 def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
@@ -123,7 +198,7 @@ def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
 
     def test(n: np.ndarray, cells: np.ndarray) -> np.ndarray:
         c = cells * L
-        gap = box_box_gap(R[n], centre[n], _HALF, np.eye(3), c, _HALF)
+        gap = cube_gap(R[n], c - centre[n], _HALF)
         inside = window[n]
         hit = np.where(inside, gap < -DOCK_PENETRATION_M, gap < 0.0)
         unsure = ~inside & (gap >= 0.0) & (gap < clearance)
@@ -133,7 +208,27 @@ def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
             hit[u[d < clearance]] = True
         return hit
 
-    return _Sweep(lo, hi, np.arange(len(M)), test)
+    corners = centre[:, None] + np.einsum("nij,kj->nki", R, _CORNERS * _HALF)  # (N, 8, 3)
+    absRs = np.abs(R)
+
+    def screen(n: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # hit: the cubes' inscribed balls overlap by more than the slack (along every axis their
+        # projections do too), or a corner lies that deep inside the cube (a separating
+        # translation must move it out): they penetrate deeper than DOCK_PENETRATION_M. Clear:
+        # the six face normals of the two cubes already separate them by the clearance (the
+        # separating-axis gap of the exact test is the largest over these and nine more axes)
+        c = cells * L
+        d = c - centre[n]
+        sure = (np.linalg.norm(d, axis=-1) < _DEEP_APART) | (
+            np.abs(corners[n] - c[:, None]).max(-1) < _DEEP_CORNER
+        ).any(-1)
+        absR = absRs[n]
+        world = np.abs(d) - _HALF - _HALF * absR.sum(-1)
+        own = np.abs(np.einsum("ni,nij->nj", d, R[n])) - _HALF - _HALF * absR.sum(-2)
+        gap6 = np.maximum(world.max(-1), own.max(-1))
+        return sure, gap6 < clearance + 1e-9
+
+    return _Sweep(lo, hi, np.arange(len(M)), test, screen)
 
 
 class _PartTest:
@@ -155,10 +250,26 @@ class _PartTest:
     ) -> None:
         self.q, self.P, self.approach, self.source = q, P, approach, source
         self.M_local = fk_batch(q) @ in_foot
-        W = P @ self.M_local
-        self.centres = W[:, :3, 3]
-        self.sweeps = (chain_sweep(P, q), box_sweep(W, PLANNING_CLEARANCE_M, window(self.centres)))
+        self._W = P @ self.M_local
+        self.centres = self._W[:, :3, 3]
+        self._window = window
+        # built when first asked for: a part the chain's sweep blocks never needs the box's
+        self._sweeps: list[_Sweep] = []
         self._intrinsic: bool | None = None
+
+    def _sweep(self, k: int) -> _Sweep:
+        """The chain's sweep (0) or the carried module's (1)."""
+        while len(self._sweeps) <= k:
+            if not self._sweeps:
+                self._sweeps.append(chain_sweep(self.P, self.q))
+            else:
+                self._sweeps.append(box_sweep(self._W, PLANNING_CLEARANCE_M, self._window(self.centres)))
+        return self._sweeps[k]
+
+    @property
+    def sweeps(self) -> tuple[_Sweep, _Sweep]:
+        """The chain's and the carried module's sweeps."""
+        return self._sweep(0), self._sweep(1)
 
     def intrinsic(self) -> bool:
         """Whether these postures are free of themselves, of the load and of the module in place."""
@@ -172,22 +283,60 @@ class _PartTest:
 
     def blocked(self, occupied: frozenset[int]) -> bool:
         """Whether a sweep hits one of the ``occupied`` cells (their :func:`_codes`)."""
-        return self._intrinsic is False or any(sw.hits(occupied) for sw in self.sweeps)
+        return self._intrinsic is False or any(self._sweep(k).blocks(occupied) for k in (0, 1))
+
+
+class _Lines:
+    """A path's retreat and dock lines as two parts (:func:`_lines_part`), with the interface of
+    one: every test is per posture, so the lines are free exactly when both parts are."""
+
+    def __init__(self, retreat: _PartTest, dock: _PartTest) -> None:
+        self.parts = (retreat, dock)
+        self.centres = np.concatenate([retreat.centres, dock.centres])
+
+    @property
+    def sweeps(self) -> tuple[_Sweep, ...]:
+        """Both lines' sweeps."""
+        return self.parts[0].sweeps + self.parts[1].sweeps
+
+    def intrinsic(self) -> bool:
+        """Whether both lines are free of themselves, of the load and of the module in place."""
+        return all(part.intrinsic() for part in self.parts)
+
+    def blocked(self, occupied: frozenset[int]) -> bool:
+        """Whether a line collides among the ``occupied`` cells (or with itself, if known)."""
+        return any(part.blocked(occupied) for part in self.parts)
 
 
 def _lines_part(
-    retreat: np.ndarray, dock: np.ndarray, in_foot: np.ndarray, P: np.ndarray, source: np.ndarray | None
-) -> _PartTest:
+    retreat: np.ndarray,
+    dock: np.ndarray,
+    in_foot: np.ndarray,
+    P: np.ndarray,
+    source: np.ndarray | None,
+    shared: dict[bytes, _PartTest] | None = None,
+) -> _Lines:
     """The retreat and dock lines (the module slides along its neighbours there: the contact
     window covers them); the approach is the retreat line played backwards, with the module in
-    place at ``source``."""
-    q = np.concatenate([retreat, dock])
-    approach = None if source is None else retreat
-    return _PartTest(q, in_foot, P, lambda c: np.ones(len(c), dtype=bool), approach, source)
+    place at ``source``. With ``shared``, a line's part is kept there and reused by every path
+    with the same line, load and root (the carries of one module from one base share their
+    retreat, the carries into one cell their dock), its per-cell answers included."""
+
+    def part(q: np.ndarray, src: np.ndarray | None) -> _PartTest:
+        key = b"".join(a.tobytes() for a in (q, in_foot, P, *(() if src is None else (src,))))
+        got = None if shared is None else shared.get(key)
+        if got is None:
+            ones = lambda c: np.ones(len(c), dtype=bool)  # noqa: E731
+            got = _PartTest(q, in_foot, P, ones, None if src is None else q, src)
+            if shared is not None:
+                shared[key] = got
+        return got
+
+    return _Lines(part(retreat, source), part(dock, None))
 
 
 def _swing_part(
-    swing: np.ndarray, in_foot: np.ndarray, P: np.ndarray, lines: _PartTest, n_retreat: int
+    swing: np.ndarray, in_foot: np.ndarray, P: np.ndarray, lines: _Lines, n_retreat: int
 ) -> _PartTest:
     """The swing between the lines of ``lines`` (its first ``n_retreat`` postures are the
     retreat): the contact window covers the swing near the lines' ends."""
@@ -208,19 +357,31 @@ class _PathTest:
     blocks the path: most candidates fail on a cell, and the answer is the conjunction either way."""
 
     def __init__(
-        self, lines: _PartTest, n_retreat: int, swing: np.ndarray, in_foot: np.ndarray, P: np.ndarray
+        self, lines: _Lines, n_retreat: int, swing: np.ndarray, in_foot: np.ndarray, P: np.ndarray
     ) -> None:
         self.lines = lines
-        self.swing = _swing_part(swing, in_foot, P, lines, n_retreat)
-        self.parts = (lines, self.swing)
+        self._swing_args = (swing, in_foot, P, lines, n_retreat)
+        self._swing: _PartTest | None = None
+
+    @property
+    def swing(self) -> _PartTest:
+        """The swing's part, built when first asked for (most paths fail on their lines)."""
+        if self._swing is None:
+            self._swing = _swing_part(*self._swing_args)
+        return self._swing
+
+    @property
+    def parts(self) -> tuple[_Lines, _PartTest]:
+        """The lines and the swing."""
+        return self.lines, self.swing
 
     def intrinsic(self) -> bool:
         """Whether the path is free of itself, of its load and (on the approach) of the module."""
-        return all(part.intrinsic() for part in self.parts)
+        return self.lines.intrinsic() and self.swing.intrinsic()
 
     def free(self, occupied: frozenset[int]) -> bool:
         """Whether the path is collision-free among the ``occupied`` cells (their :func:`_codes`)."""
-        if any(part.blocked(occupied) for part in self.parts):
+        if self.lines.blocked(occupied) or self.swing.blocked(occupied):
             return False
         return self.intrinsic()
 

@@ -9,6 +9,11 @@ missing chunk and a finished dataset is the same whatever the interruptions; at 
 chunks are merged into ``<out>/trajectory.<obs_mode>.pd_joint_pos.physx_cpu.h5`` (the merged file
 is rewritten from the chunks each time). Only successful episodes are kept (ManiSkill's datasets
 hold successes); the summary says how many were not.
+
+Cost per episode: the reset's oracle sampling (:class:`~maniskill_recon.sim.randomization.HandlingSampler`)
+and ManiSkill's per-step work. The recording adds little: the state after every step is read from
+the bodies (:func:`~maniskill_recon.sim.fast_reads.sim_state_of`) and :func:`buffered_recorder`
+joins the step arrays once per episode; both give ManiSkill's own files.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.files import write_json_atomic
@@ -51,6 +57,94 @@ def make_demo_env(env_id: str, task: Any = None, obs_mode: str = "state") -> Any
     return gym.make(env_id, sim_backend="physx_cpu", **kwargs)
 
 
+#: The per-step fields of ``RecordEpisode``'s trajectory buffer, in its order.
+_FIELDS = ("state", "observation", "action", "reward", "terminated", "truncated", "done", "success", "fail")
+
+
+def _joined(first: Any, rows: list[Any]) -> Any:
+    """``first`` with ``rows`` appended along the time axis, leaf by leaf (nested dicts of arrays):
+    what ``common.append_dict_array`` gives when applied row by row."""
+    if isinstance(first, dict):
+        return {k: _joined(v, [r[k] for r in rows]) for k, v in first.items()}
+    if any(r.ndim != first.ndim for r in rows):  # ManiSkill's own shape fix-ups, one at a time
+        from mani_skill.utils import common
+
+        for r in rows:
+            first = common.append_dict_array(first, r)
+        return first
+    return np.concatenate([first, *rows])
+
+
+def _row(x: Any) -> Any:
+    """``common.to_numpy(common.batch(x))`` of one step's value (a leading axis of 1), copied (the
+    row is kept until the episode is flushed, and the env may reuse its tensors)."""
+    if isinstance(x, dict):
+        return {k: _row(v) for k, v in x.items()}
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()[None].copy()
+    if isinstance(x, np.ndarray):
+        return x.reshape(1, 1).copy() if x.shape == () else x[None].copy()
+    from mani_skill.utils import common
+
+    return common.to_numpy(common.batch(x))
+
+
+def buffered_recorder(env: Any, **kwargs: Any) -> Any:
+    """ManiSkill's ``RecordEpisode`` (trajectories only, no video) that keeps each step's arrays
+    in a list and joins them once, before a flush or a reset: ManiSkill's concatenates every
+    array of the buffer at every step (quadratic in the episode's length). The files written are
+    the same (``tests/test_demo_speed.py`` compares them)."""
+    import gymnasium as gym
+    from mani_skill.utils.wrappers.record import RecordEpisode
+
+    class BufferedRecordEpisode(RecordEpisode):
+        def __init__(self, env: Any, **kw: Any) -> None:
+            if kw.pop("save_video", False):
+                raise ValueError("the buffered recorder writes trajectories only (save_video=False)")
+            super().__init__(env, save_video=False, **kw)
+            self._rows: list[dict[str, Any]] = []
+
+        def step(self, action: Any) -> Any:
+            obs, rew, terminated, truncated, info = gym.Wrapper.step(self, action)
+            if self.save_trajectory:
+                row = dict(
+                    state=_row(self.base_env.get_state_dict()) if self.record_env_state else None,
+                    observation=_row(obs),
+                    action=_row(action),
+                    reward=_row(rew) if self.record_reward else None,
+                    terminated=_row(terminated),
+                    truncated=_row(truncated),
+                    done=_row(terminated | truncated),
+                    success=_row(info["success"]) if "success" in info else None,
+                    fail=_row(info["fail"]) if "fail" in info else None,
+                )
+                self._rows.append(row)
+            self._elapsed_record_steps += 1
+            return obs, rew, terminated, truncated, info
+
+        def _fold(self) -> None:
+            rows, self._rows = self._rows, []
+            buf = self._trajectory_buffer
+            if not rows or buf is None:
+                return
+            for name in _FIELDS:
+                first = getattr(buf, name)
+                if name in ("success", "fail") and rows[-1][name] is None:
+                    setattr(buf, name, None)  # as ManiSkill: the info of the last step decides
+                elif first is not None and rows[0][name] is not None:
+                    setattr(buf, name, _joined(first, [r[name] for r in rows]))
+
+        def reset(self, *args: Any, **kw: Any) -> Any:
+            self._fold()
+            return super().reset(*args, **kw)
+
+        def flush_trajectory(self, *args: Any, **kw: Any) -> Any:
+            self._fold()
+            return super().flush_trajectory(*args, **kw)
+
+    return BufferedRecordEpisode(env, **kwargs)
+
+
 def play_scripted(env: Any, seed: int) -> tuple[bool, int, str]:
     """Reset to episode ``seed`` and play its scripted solution until it ends: ``(success, steps,
     outcome)``, the outcome ``"success"``, ``"fail"`` (a fail condition ended it), ``"truncated"``
@@ -72,17 +166,14 @@ def _record_chunk(
     env_id: str, task: Any, obs_mode: str, seeds: range, final: Path, bar: Any = None
 ) -> dict[str, Any]:
     """Record the episodes of ``seeds`` into ``final`` (``.h5`` + ``.json``), atomically."""
-    from mani_skill.utils.wrappers.record import RecordEpisode
-
     tmp = Path(tempfile.mkdtemp(prefix=".chunk-", dir=final.parent))
     try:
         # every episode reconfigures: its collection need not walk the oracle's memo again
         with frozen_between_scenes():
-            env = RecordEpisode(
+            env = buffered_recorder(
                 make_demo_env(env_id, task, obs_mode),
                 output_dir=str(tmp),
                 trajectory_name="chunk",
-                save_video=False,
                 save_on_reset=False,
                 record_reward=True,
             )

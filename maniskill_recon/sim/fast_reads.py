@@ -92,3 +92,37 @@ def drive_targets_of(articulation: Any) -> torch.Tensor:
         joints = [j._objs[0] for j in articulation.active_joints]
         articulation.__dict__["_recon_px_active"] = joints
     return torch.from_numpy(np.concatenate([j.drive_target for j in joints]))[None]
+
+
+def sim_state_of(scene: Any) -> dict:
+    """``scene.get_sim_state()`` (ManiSkill's state of every non-static actor and every
+    articulation, float32 ``(1, D)`` tensors), read from the SAPIEN bodies directly on the CPU
+    backend with one env: ``RecordEpisode`` takes it after every step, and ManiSkill builds each
+    actor's row through ``Pose.create`` and several tensor copies."""
+    if scene.gpu_sim_enabled or scene.num_envs != 1:
+        return scene.get_sim_state()
+    reg = scene.state_dict_registry
+    actors: dict[str, torch.Tensor] = {}
+    for name, actor in reg.actors.items():
+        kind = actor.px_body_type
+        if kind == "static":
+            continue
+        row = np.zeros((1, 13), dtype=np.float32)  # kinematic actors: zero velocities, as ManiSkill's
+        pose = actor._objs[0].pose
+        row[0, :3], row[0, 3:7] = pose.p, pose.q
+        if kind == "dynamic":
+            body = actor._bodies[0]
+            row[0, 7:10], row[0, 10:13] = body.linear_velocity, body.angular_velocity
+        actors[name] = torch.from_numpy(row)
+    arts: dict[str, torch.Tensor] = {}
+    for name, art in reg.articulations.items():
+        root, px = art.root, art._objs[0]
+        pose, body = root._objs[0].entity_pose, root._bodies[0]
+        parts = (pose.p, pose.q, body.linear_velocity, body.angular_velocity, px.qpos, px.qvel)
+        arts[name] = torch.from_numpy(np.concatenate(parts).astype(np.float32, copy=False)[None])
+    out: dict = {}
+    if actors:
+        out["actors"] = actors
+    if arts:
+        out["articulations"] = arts
+    return out

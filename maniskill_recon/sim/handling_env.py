@@ -95,16 +95,28 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
     - the arm brought the carried module to rest within 2 mm (position) and 0.5 deg (rotation)
       of its target pose (measured before the module is fixed to the structure).
 
-    **Fail Conditions** (randomised episodes, or ``check_fail=True``; CPU contacts of the last
-    substep): an unexpected contact (:mod:`maniskill_recon.contacts`: an arm link on the
+    **Fail Conditions** (randomised episodes, or ``check_fail=True``; CPU only: contacts of the
+    last substep): an unexpected contact (:mod:`maniskill_recon.contacts`: an arm link on the
     structure or on itself, a foot on a module it does not stand on, the carried module on the
     structure away from its start and target cells), a joint at its limit, or the carried module
     farther from the base than the arm can hold it.
 
-    **Backends:** ``sim_backend="physx_cpu"`` is the default. On ``physx_cuda`` (several envs)
-    all bodies must exist before GPU initialisation: the modules, the goal marker and the arm are
-    all built in ``_load_scene``/``_load_agent``, and the attach writes kinematic poses through the
-    GPU buffers. The GPU path is untested (it was written on a machine without a GPU).
+    **Backends:** ``sim_backend="physx_cpu"`` is the default; what is decided per backend is
+    decided on the one ManiSkill resolved (``"auto"`` is the CPU with one env, the GPU with
+    several). On ``physx_cuda`` (several envs) all bodies must exist before GPU initialisation:
+    the modules, the goal marker and the arm are all built in ``_load_scene``/``_load_agent``.
+    What a GPU run does and does not do:
+    - the carried module is kinematic, set to foot_b's pose after every substep while some env
+      holds it (only the link and rigid-body poses are fetched then; nothing before the grasp or
+      after the dock), and snapped onto its target at the release: no payload dynamics;
+    - one structure and one carried module per scene: every env of a full reset runs env 0's
+      structure, with its own move of that module and its own base; the structure changes only
+      at a full reset whose env 0 draws another one (a partial reset keeps it);
+    - no contact test: ``check_fail=True`` (the default of randomised episodes) raises a
+      one-line error; pass ``check_fail=False`` (then no ``fail`` is reported);
+    - no free bus (``bus="free"`` raises);
+    - untested: it was written on machines without a GPU (``tests/test_demo_speed.py`` checks
+      the backend decisions on the CPU).
 
     **Free bus** (``bus="free"``, CPU): the structure is the free root of the arm's articulation
     (:mod:`maniskill_recon.sim.bus`) and the episode starts latched: the module is a link welded
@@ -151,9 +163,14 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
             self._fixed_setup(task, move, base_face, base_pose, setup, held, kwargs.get("bus", "fixed"))
         else:
             self.sampler = HandlingSampler(task_source(task), max_bases)
-        # drives cannot be created after GPU initialisation: the GPU path attaches kinematically
-        self.dynamic_payload = kwargs.get("sim_backend", "physx_cpu") in ("physx_cpu", "cpu")
         super().__init__(*args, robot_uids=robot_uids, robot_init_qpos_noise=robot_init_qpos_noise, **kwargs)
+
+    @property
+    def dynamic_payload(self) -> bool:  # type: ignore[override]
+        """Whether the carried module is a dynamic body held by a drive: on the simulation
+        backend ManiSkill resolved (``sim_backend="auto"`` included), CPU only, since drives
+        cannot be created after GPU initialisation (the GPU path attaches kinematically)."""
+        return self.backend.sim_backend == "physx_cpu"
 
     def _fixed_setup(
         self,
@@ -268,6 +285,7 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
                 self._unlatch()
                 self.carried._bodies[0].kinematic = True  # part of the structure until grasped
             self._grasped[env_idx] = self.free_bus  # a free bus's carry starts latched
+            self._any_grasped = bool(self._grasped.any())
             self._roll[env_idx] = t(np.array([s.roll for s in setups])).long()
             self._docked[env_idx] = False
             self._dock_pos_err[env_idx] = torch.nan
@@ -348,11 +366,19 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
         body.set_angular_velocity(np.zeros(3))
         body.kinematic = True
 
+    #: Kinematic payload: whether some env holds its module (set after each control step and
+    #: each state restore), so a substep reads nothing from the GPU before the grasp or after
+    #: the dock.
+    _any_grasped = False
+
     def _after_simulation_step(self) -> None:
-        if self.dynamic_payload:
+        if self.dynamic_payload or not self._any_grasped:
             return
         if self.gpu_sim_enabled:
-            self.scene._gpu_fetch_all()
+            # what _carry reads: foot_b's pose (link poses) and the module's (rigid bodies), not
+            # the velocities, joint states and targets of a full fetch
+            self.scene.px.gpu_fetch_articulation_link_pose()
+            self.scene.px.gpu_fetch_rigid_dynamic_data()
         self._carry()
         if self.gpu_sim_enabled:
             self.scene.px.gpu_apply_rigid_dynamic_data()
@@ -391,6 +417,7 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
                 cur = self.carried.pose.raw_pose
                 self.carried.set_pose(Pose.create(torch.where(release[:, None], self._goal, cur)))
                 goal_errors = None  # the module was snapped onto its target
+        self._any_grasped = bool(self._grasped.any())
         if self.gpu_sim_enabled:
             self.scene.px.gpu_apply_rigid_dynamic_data()
         elif goal_errors is not None:
@@ -416,7 +443,8 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
 
     # -- fail ---------------------------------------------------------------------------------
     def _unexpected_contact(self) -> torch.Tensor:
-        """(B,) an unexpected contact in the last substep (CPU; False on the GPU backend)."""
+        """(B,) an unexpected contact in the last substep (CPU only: the GPU backend refuses
+        ``check_fail``, :meth:`_check_backend`)."""
         out = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         if self.gpu_sim_enabled:
             return out

@@ -25,6 +25,7 @@ class LatchState:
     num_envs: int
     device: torch.device
     _grasped: torch.Tensor
+    _any_grasped: bool
     _docked: torch.Tensor
     _roll: torch.Tensor
     _dock_pos_err: torch.Tensor
@@ -68,6 +69,7 @@ class LatchState:
                 self.carried._bodies[0].kinematic = False
             return
         self._grasped[idx] = grasped
+        self._any_grasped = bool(self._grasped.any())
         self._docked[idx] = get["is_docked"][:, 0] > 0.5
         self._roll[idx] = get["roll"][:, 0].round().long()
         self._dock_pos_err[idx] = get["dock_pos_error"][:, 0]

@@ -135,6 +135,12 @@ class HandlingSampler:
     the oracle's first ``CANDIDATES_PER_BASE * max_bases`` carries, in its order of preference:
     enumerating every base of a move costs as much as refuting it).
 
+    The base is drawn lazily: an index ``j`` uniform in ``range(max_bases)``; ``j = 0`` is the
+    oracle's first carry (no search for other bases, which costs as much as finding the first);
+    otherwise the bases are enumerated, and a ``j`` beyond them is redrawn uniformly among them.
+    So each of the ``n`` bases found has probability ``1 / n``, and with ``max_bases <= 2`` the
+    episode of a seed is the one an eager draw (``options[rng.integers(n)]``) gives.
+
     ``module``: only moves of this module id (a partial reset of parallel envs, which share the
     scene's carried module); ``task``: that structure rather than a draw from the source."""
 
@@ -146,7 +152,19 @@ class HandlingSampler:
         self.source = source
         self.max_bases = max_bases
         self._setups = _Memo(4096)
+        self._first = _Memo(4096)
         self._moves = _Memo()
+
+    def first(self, config: Configuration, move: Move) -> HandlingSetup | None:
+        """The oracle's preferred carry of the move, or None where it is not executable (memoised)."""
+
+        def make() -> HandlingSetup | None:
+            try:
+                return next(ORACLE.setups(config, move), None)
+            except ValueError:
+                return None
+
+        return self._first.get_or((config, move), make)
 
     def setups(self, config: Configuration, move: Move) -> list[HandlingSetup]:
         """The move's carries from up to ``max_bases`` distinct bases (memoised)."""
@@ -174,9 +192,16 @@ class HandlingSampler:
             if module is not None:
                 moves = [m for m in moves if m.module == module]
             for k in rng.permutation(len(moves)).tolist():
+                first = self.first(config, moves[k])
+                if first is None:
+                    continue
+                j = int(rng.integers(self.max_bases))
+                if j == 0:
+                    return t, first
                 options = self.setups(config, moves[k])
-                if options:
-                    return t, options[int(rng.integers(len(options)))]
+                if j >= len(options):
+                    j = int(rng.integers(len(options)))
+                return t, options[j]
             if task is not None:
                 break
         raise ReconError("no executable move on the structures of this task source")

@@ -33,7 +33,7 @@ from maniskill_recon.sim import scene_gc
 from maniskill_recon.sim.agent import Walker5
 from maniskill_recon.sim.bus import BusBody, Walker5Bus
 from maniskill_recon.sim.episode_mixin import EpisodeMixin
-from maniskill_recon.sim.fast_reads import drive_targets_of, pose_of
+from maniskill_recon.sim.fast_reads import drive_targets_of, pose_of, sim_state_of
 from maniskill_recon.sim.task_setup import MESH_DIR
 
 #: A joint within this of a limit counts as at the limit (a ``fail``): the URDF stops it there.
@@ -135,8 +135,6 @@ class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
         self.bus_twist = np.zeros(6) if bus_twist is None else np.asarray(bus_twist, dtype=float).reshape(6)
         if bus == "free":
             robot_uids = "walker5_bus"
-            if kwargs.get("sim_backend", "physx_cpu") not in ("physx_cpu", "cpu"):
-                raise ValueError("bus='free' runs on the CPU backend (its latches are drives)")
         self.robot_init_qpos_noise = robot_init_qpos_noise
         self.init_qvel = None if init_qvel is None else np.asarray(init_qvel, dtype=float).reshape(5)
         self.module_poses = {int(k): np.asarray(v, dtype=float) for k, v in (module_poses or {}).items()}
@@ -144,6 +142,15 @@ class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
         self._episodes: dict[int, Any] = {}
         self._scene_episode: Any = None
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    def get_state_dict(self) -> dict:
+        """ManiSkill's state dict (bodies, then the controllers' state), its body part read by
+        :func:`~maniskill_recon.sim.fast_reads.sim_state_of` (the same tensors)."""
+        state = sim_state_of(self.scene)
+        controller = self.agent.get_controller_state()
+        if len(controller) > 0:
+            state["controller"] = controller
+        return state
 
     # -- fail -------------------------------------------------------------------------------------
     def _joints_at_limit(self) -> torch.Tensor:
@@ -223,7 +230,21 @@ class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
         """Whether module ``n`` is part of the free bus (every module but a held one)."""
         return self.free_bus and n != self.carried_index
 
+    def _check_backend(self) -> None:
+        """One-line errors for what the GPU backend does not support, on the backend ManiSkill
+        resolved (``sim_backend="auto"`` is the GPU one with several envs)."""
+        if self.backend.sim_backend == "physx_cpu":
+            return
+        if self.free_bus:
+            raise ValueError("bus='free' runs on the CPU backend only (its latches are drives)")
+        if getattr(self, "check_fail", False):
+            raise ValueError(
+                "check_fail=True needs sim_backend='physx_cpu' (unexpected contacts are read from "
+                "the CPU contacts); pass check_fail=False on the GPU backend"
+            )
+
     def _load_agent(self, options: dict) -> None:
+        self._check_backend()
         special = {"foot_a": self.FOOT_GROUPS, "foot_b": self.FOOT_GROUPS, "link4": self.LINK4_GROUPS}
         if self.free_bus:
             cfg = self.task.initial

@@ -69,7 +69,9 @@ class SpacecraftWalkStepEnv(SpacecraftStructureEnv):
 
     **Fail Conditions** (randomised episodes, or ``check_fail=True``): an unexpected contact (a
     link on the structure or itself, a foot on a module other than the one it stands on, lifts
-    from or lands on) or a joint at its limit.
+    from or lands on) or a joint at its limit. CPU only: on ``physx_cuda`` ``check_fail=True``
+    (the default of randomised episodes) raises a one-line error; every env of a full reset
+    runs env 0's structure (one structure per scene).
     """
 
     MAX_REWARD = rewards.WALK_MAX_REWARD

@@ -17,7 +17,7 @@ from maniskill_recon.model import Configuration, Move, Plan, Task
 from maniskill_recon.model.checker import check_plan
 from maniskill_recon.model.generators import target_of
 from maniskill_recon.model.task import Target, TargetEntry
-from maniskill_recon.motion.feasibility import executable
+from maniskill_recon.motion.feasibility import count_executable, executable
 from maniskill_recon.motion.surface_map import SurfaceMap
 from maniskill_recon.planners import PLANNERS, plan
 from maniskill_recon.planners.arm_aware import _locks_in
@@ -142,3 +142,10 @@ def test_a_dead_end_right_after_the_repair_steps_back_into_it(monkeypatch: pytes
     first = task.initial.apply(short_repair(task, plan(task, "best").plan, Deadline(30.0)).carries[0].move)
     assert states[0] == (first.cells, first.orientations)  # the first repaired carry is kept
     assert len(calls) > 1 and dead not in calls[1:]  # the dead state is never entered again
+
+
+def test_an_optimal_policy_plan_ends_the_search_early() -> None:
+    """The released policy's incumbent on example-L4 has LB carries: nothing left to search for."""
+    res = plan(bundled_task("example-L4"), "arm_aware", time_limit=60)
+    assert res.info["method"] == "policy" and res.optimal and res.info["incumbent"] == 3
+    assert count_executable(bundled_task("example-L4"), res.plan)["executable"] == 3

@@ -10,7 +10,7 @@ from maniskill_recon.envs import BatchedSpacecraftReconfigEnv, SpacecraftReconfi
 from maniskill_recon.model import Configuration
 from maniskill_recon.model.checker import check_plan
 from maniskill_recon.model.task import Target, TargetEntry, Task
-from maniskill_recon.motion.feasibility import executable
+from maniskill_recon.motion.feasibility import count_executable, executable
 from maniskill_recon.motion.surface_map import SurfaceMap
 from maniskill_recon.planners.arm_search import ArmSearch, arm_aware, relay_orientations
 
@@ -73,20 +73,39 @@ def test_small_task_plan_is_optimal_against_brute_force():
 
 
 def test_impossible_small_task_is_proven_impossible(monkeypatch):
-    """With straight swings only, walker5 standing on the core cannot turn the module beside it:
-    the search exhausts its move model and says so. With the via-posture detours it can (3 carries)."""
+    """With straight swings only, walker5 standing on the core cannot turn the module beside it
+    within the search's move model: the search exhausts it and says so. With the via-posture
+    detours it can (3 carries)."""
     import maniskill_recon.motion.feasibility as feasibility
     from maniskill_recon.motion.oracle import CarryOracle
+    from maniskill_recon.planners import arm_search
 
     monkeypatch.setattr(feasibility, "ORACLE", CarryOracle(detour=False))
+    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: None)
     res = arm_aware(TURN2, time_limit=60)
     assert res.plan is None and res.info["exhausted"]
-    assert res.info["reason"].startswith("no executable plan exists (search exhausted,")
+    assert res.info["reason"].startswith(
+        "no executable plan exists in the search's move model (search exhausted,"
+    )
     assert res.info["refused"] > 0
     monkeypatch.undo()
     res = arm_aware(TURN2, time_limit=60)
     assert res.plan is not None and res.optimal and check_plan(TURN2, res.plan).ok
     assert _replay(TURN2, res.plan.moves) == res.info["walking_steps"]
+
+
+def test_an_exhausted_search_with_a_policy_plan_is_no_proof(monkeypatch):
+    """The released policy turns the module in steps through orientations the search's move model
+    leaves out: an exhausted search then answers with the policy's plan, not "impossible"."""
+    import maniskill_recon.motion.feasibility as feasibility
+    from maniskill_recon.motion.oracle import CarryOracle
+
+    monkeypatch.setattr(feasibility, "ORACLE", CarryOracle(detour=False))
+    res = arm_aware(TURN2, time_limit=60)
+    assert res.plan is not None and res.info["method"] == "policy" and res.info["search_exhausted"]
+    assert "reason" not in res.info and "exhausted" not in res.info
+    assert check_plan(TURN2, res.plan).ok
+    assert count_executable(TURN2, res.plan)["executable"] == len(res.plan.moves) == res.info["incumbent"]
 
 
 def test_time_out_is_not_a_proof():
@@ -157,9 +176,14 @@ def test_cli_says_impossible_apart_from_time_out(monkeypatch, tmp_path, capsys):
 
     path = tmp_path / "turn2.task.json"
     write_json_atomic(path, task_to_dict(TURN2))
+    from maniskill_recon.planners import arm_search
+
     monkeypatch.setattr(feasibility, "ORACLE", CarryOracle(detour=False))
+    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: None)
     assert main(["plan", str(path), "--planner", "arm_aware", "--time-limit", "60"]) == 1
-    assert "no executable plan exists (search exhausted," in capsys.readouterr().err
+    assert (
+        "no executable plan exists in the search's move model (search exhausted," in capsys.readouterr().err
+    )
     assert main(["plan", str(path), "--planner", "arm_aware", "--time-limit", "0.001"]) == 1
     err = capsys.readouterr().err
     assert "time limit" in err and "exhausted" not in err

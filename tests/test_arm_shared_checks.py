@@ -44,6 +44,7 @@ def test_above_six_modules_the_greedy_repair_answers_first(monkeypatch: pytest.M
 
     monkeypatch.setattr(arm_search, "arm_greedy", fake_greedy)
     monkeypatch.setattr(arm_search.ArmSearch, "run", no_search)
+    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: None)
     res = arm_search.arm_aware(task, time_limit=100.0)
     assert res.plan is plan and res.info["method"] == "greedy"
     assert runs == [pytest.approx(100.0 * (1 - arm_search.LARGE_SEARCH_SHARE), abs=0.5)]
@@ -62,6 +63,27 @@ def test_above_six_modules_the_search_gets_the_rest_when_the_greedy_fails(monkey
 
     monkeypatch.setattr(arm_search, "arm_greedy", fake_greedy)
     monkeypatch.setattr(arm_search.ArmSearch, "run", search)
+    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: None)
     res = arm_search.arm_aware(task, time_limit=100.0)
     assert res.plan is None and res.info["exhausted"] and "search exhausted" in res.info["reason"]
     assert left and left[0] > 90.0  # the greedy took no time here: the A* gets the whole rest
+
+
+def test_the_incumbent_answers_only_with_fewer_carries(monkeypatch: pytest.MonkeyPatch):
+    task = bundled_task("line6")
+    lb = task.lower_bound()
+    # placeholder moves do: arm_aware compares the plans' lengths only
+    policy_plan = Plan(task.name, [None] * (lb + 2))  # type: ignore[list-item]
+    search_plan = Plan(task.name, [None] * (lb + 1))  # type: ignore[list-item]
+
+    def searched(plan, **info):  # noqa: ANN001, ANN202
+        return lambda *a: PlanResult("arm_aware", plan, lb, False, 1.0, 7, {"method": "greedy", **info})
+
+    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: policy_plan)
+    monkeypatch.setattr(arm_search, "_search", searched(search_plan))
+    res = arm_search.arm_aware(task, time_limit=10.0)
+    assert res.plan is search_plan and res.info["method"] == "greedy" and res.info["incumbent"] == lb + 2
+    monkeypatch.setattr(arm_search, "_search", searched(None, reason="no plan found", exhausted=True))
+    res = arm_search.arm_aware(task, time_limit=10.0)
+    assert res.plan is policy_plan and res.info["method"] == "policy" and res.info["search_exhausted"]
+    assert "reason" not in res.info and not res.optimal

@@ -37,6 +37,13 @@ through the queue, which at 6 and more modules is slow (a last module that canno
 its neighbours are in place costs thousands of relay checks); so when it neither finds a plan nor
 exhausts the model within half the budget (5% above 6 modules), the greedy repair of a lattice plan
 (:mod:`.arm_aware`, ``arm_greedy``) gets the rest of the budget.
+
+Before either, the released sequence policy gets :data:`POLICY_SHARE` of the budget, greedy over the
+moves the arm can carry out (``il_a3c_arm``, :mod:`.policy_arm`): its plan, when it finds one, is the
+incumbent, and the answer is the one with fewer carries (the search's on a tie: it counts its walks
+and may prove optimality). The policy is not restricted to the search's move model (any orientation
+it ranks), so an exhausted search with an incumbent is not a proof that no plan exists; the answer
+is then the incumbent. ``info["incumbent"]`` has its carries (None when it found no plan).
 """
 
 from __future__ import annotations
@@ -71,6 +78,10 @@ LARGE_WEIGHT = 3.0
 #: expanded 9-17 states in 18 s and answered no bundled or benchmark task).
 SEARCH_SHARE = 0.5
 LARGE_SEARCH_SHARE = 0.05
+#: share of the budget the released policy (``il_a3c_arm``) gets first, for an incumbent plan
+POLICY_SHARE = 0.1
+#: the released policy that gives the incumbent
+INCUMBENT_POLICY = "il_a3c"
 
 
 def _angle(a: int, b: int) -> float:
@@ -312,7 +323,8 @@ def arm_aware(
     weight: float | None = None,
     max_states: int | None = None,
 ) -> PlanResult:
-    """The A* (default budget 120 s); when it neither finds a plan nor exhausts the move model
+    """The released policy's incumbent (:data:`POLICY_SHARE` of the budget), then the A* (default
+    budget 120 s); when it neither finds a plan nor exhausts the move model
     within :data:`SEARCH_SHARE` of the budget, the greedy repair (``arm_greedy``) gets the rest.
     Above :data:`EXACT_MODULES` modules the greedy repair goes first, with all but
     :data:`LARGE_SEARCH_SHARE` of the budget, and the A* gets what it leaves when it finds no
@@ -320,6 +332,42 @@ def arm_aware(
     without waiting for it. ``info["method"]`` says which answered."""
     deadline = Deadline(DEFAULT_TIME_LIMIT_S if time_limit is None else time_limit)
     budget = deadline.remaining() or 0.0
+    lb = task.lower_bound()
+    incumbent = _incumbent(task, POLICY_SHARE * budget)
+    if incumbent is not None and len(incumbent.moves) == lb:  # optimal: nothing to search for
+        info = {"method": "policy", "carries": lb, "walking_steps": None, "incumbent": lb}
+        return PlanResult("arm_aware", incumbent, lb, True, deadline.elapsed(), 0, info)
+    res = _search(task, deadline, deadline.remaining() or 0.0, seed, weight, max_states)
+    res.info["incumbent"] = None if incumbent is None else len(incumbent.moves)
+    if incumbent is None or (res.plan is not None and len(res.plan.moves) <= len(incumbent.moves)):
+        return res
+    info = {**res.info, "method": "policy", "carries": len(incumbent.moves), "walking_steps": None}
+    for key in ("reason", "exhausted", "partial_plan", "partial_moves", "unsatisfied", "stopped"):
+        info.pop(key, None)
+    if res.info.get("exhausted"):
+        info["search_exhausted"] = True  # in its move model; the policy's plan lies outside it
+    n = len(incumbent.moves)
+    return PlanResult("arm_aware", incumbent, lb, n == lb, deadline.elapsed(), res.expanded, info)
+
+
+def _incumbent(task: Task, time_limit: float) -> Plan | None:
+    """The released policy's plan over executable moves within ``time_limit``, if it finds one
+    (None too when the checkpoint is not there: the search does not need it)."""
+    from maniskill_recon.model.errors import ReconError
+    from maniskill_recon.planners.policy import load_policy
+    from maniskill_recon.planners.policy_arm import policy_arm_greedy
+
+    try:
+        model = load_policy(INCUMBENT_POLICY)
+    except ReconError:
+        return None
+    return policy_arm_greedy(task, model, f"{INCUMBENT_POLICY}_arm", time_limit).plan
+
+
+def _search(
+    task: Task, deadline: Deadline, budget: float, seed: int, weight: float | None, max_states: int | None
+) -> PlanResult:
+    """The A* and the greedy repair, as :func:`arm_aware` describes, within ``deadline``."""
     search = ArmSearch(task, weight, max_states)
     lb = task.lower_bound()
     greedy = None
@@ -335,7 +383,10 @@ def arm_aware(
     )
     if goal is None:
         if info.get("exhausted"):
-            info["reason"] = f"no executable plan exists (search exhausted, {info['states']} states)"
+            info["reason"] = (
+                f"no executable plan exists in the search's move model (search exhausted, "
+                f"{info['states']} states)"
+            )
             return PlanResult("arm_aware", None, lb, False, deadline.elapsed(), info["expanded"], info)
         if greedy is None:
             greedy = arm_greedy(task, time_limit=deadline.remaining(), seed=seed)

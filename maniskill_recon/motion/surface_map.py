@@ -165,9 +165,17 @@ def chain_segments(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-def chain_clearance(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) -> np.ndarray:
+def chain_clearance(
+    P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray, exact_m: float | None = None
+) -> np.ndarray:
     """``(...)`` smallest distance from the arm's checked segments (see :func:`chain_collides`)
-    to a module cube (exact segment-box distance; 0 touching or inside, ``inf`` without cubes)."""
+    to a module cube (exact segment-box distance; 0 touching or inside, ``inf`` without cubes).
+
+    ``exact_m``: the distance up to which the answer must be exact; beyond it a posture may get
+    any value above ``exact_m`` (``inf``). None (the default) keeps every pair a generous sphere
+    test passes (exact to at least ``COLLISION_MARGIN_M + 0.1``); a small ``exact_m`` also skips
+    the pairs whose bounding boxes are that far apart (the swing planner's counts need only a few
+    centimetres, and most (segment, cube) pairs pass the sphere test but not the box test)."""
     P_a = np.asarray(P_a, dtype=float)
     a, b = chain_segments(q)
     R, t = np.swapaxes(P_a[..., :3, :3], -1, -2), P_a[..., None, :3, 3]
@@ -180,9 +188,16 @@ def chain_clearance(P_a: np.ndarray, q: np.ndarray, cube_centres: np.ndarray) ->
     # half diagonal plus the margin cannot be near it; the near (posture, segment, cube) triples
     # then go to the exact distance in one batch
     mid, half_len = (a + b) / 2, np.linalg.norm(b - a, axis=-1) / 2
-    reach = half_len + math.sqrt(3) * L / 2 + COLLISION_MARGIN_M + 0.1
+    slack = COLLISION_MARGIN_M + 0.1 if exact_m is None else exact_m
+    reach = half_len + math.sqrt(3) * L / 2 + slack
     gap = mid[:, :, None, :] - cubes
-    n, k, c = np.nonzero(np.einsum("nkci,nkci->nkc", gap, gap) < (reach * reach)[:, :, None])
+    near = np.einsum("nkci,nkci->nkc", gap, gap) < (reach * reach)[:, :, None]
+    if exact_m is not None:
+        # the gap between the segment's bounding box and the cube bounds their distance below
+        half_ext = np.abs(b - a) / 2 + L / 2
+        box_gap = np.maximum(np.abs(gap) - half_ext[:, :, None, :], 0.0)
+        near &= np.einsum("nkci,nkci->nkc", box_gap, box_gap) < exact_m * exact_m
+    n, k, c = np.nonzero(near)
     if len(n):
         d = segment_box_distance(a[n, k] - cubes[c], b[n, k] - cubes[c], L / 2)
         np.minimum.at(best, n, d)

@@ -8,6 +8,8 @@ there. Of all rolls and IK branches at the next face, the swing with the fewest 
 lower swing touches something; when every direct swing does, the arm stands up straight between
 the lifted ends (rests upright, turns, bends down), and when that touches too, RRT-Connect
 (:mod:`maniskill_recon.motion.joint_planner`) finds rest postures between them.
+Candidates are ranked lazily (:func:`plan_swing`): each is scored only until it is sure to lose,
+which gives the same swing as scoring them all at about a third of the cost.
 After the step comes the **role swap**: walker5 is symmetric (a1 = a4, a2 = a3), so the arm seen
 from its other end is again a walker5 chain; :func:`reroot` gives its joint vector.
 
@@ -44,6 +46,7 @@ from maniskill_recon.motion.joint_planner import Blocked, edge_free, rrt_connect
 from maniskill_recon.motion.self_collision import SELF_GAP_M, self_clearance, self_collides
 from maniskill_recon.motion.surface_map import (
     COLLISION_MARGIN_M,
+    FOOT_CLEARANCE_M,
     PLANNING_CLEARANCE_M,
     SurfaceMap,
     foot_b_clearance,
@@ -76,6 +79,10 @@ WALK_STEP_M = PLANNING_CLEARANCE_M
 #: (its plate's tile spheres reach 7 cm into the face there; the lift and landing lines run along
 #: the normal).
 FOOT_END_WINDOW_M = 0.1
+#: The chain's clearance from the cube foot_a stands on, whatever the joints: link1 runs along
+#: the face normal and its check starts ``FOOT_CLEARANCE_M`` out. Below :data:`SWING_CLEARANCE_M`,
+#: so that the swing planner's tie-break counts every sample (known without scoring them).
+ROOT_CUBE_CLEARANCE_M = FOOT_CLEARANCE_M - COLLISION_MARGIN_M
 #: Joint distance from a swing's lifted ends within which RRT-Connect asks no extra clearance.
 END_ZONE_RAD = 0.3
 #: ``collides(qs)``: ``(N, 5)`` postures -> ``(N,)`` bools.
@@ -299,16 +306,32 @@ class ArmModel:
             on += [(cubes[k], F[:3, 3]) for k in np.nonzero(mine)[0]]
         return cls(root, cubes, cubes[keep], tuple(on))
 
+    @property
+    def always_near(self) -> bool:
+        """Whether every posture comes within :data:`SWING_CLEARANCE_M` of a collision: when
+        foot_a stands on one of the cubes, whatever the joints, the checked chain starts
+        ``FOOT_CLEARANCE_M`` out along its normal, :data:`ROOT_CUBE_CLEARANCE_M` beyond the
+        margin from that cube."""
+        under = self.root[:3, 3] - self.root[:3, 2] * (L / 2)
+        on_cube = bool((np.linalg.norm(self.cubes - under, axis=1) <= L / 4).any())
+        return on_cube and ROOT_CUBE_CLEARANCE_M + 1e-3 < SWING_CLEARANCE_M
+
     def foot_clearance(self, qs: np.ndarray) -> np.ndarray:
         """``(N,)`` foot_b's end against the cubes: every cube but the ones it stands on at the
-        ends, and those too wherever foot_b is more than :data:`FOOT_END_WINDOW_M` from where it
-        stood on them (a swing must not sweep the plate through its own face's module)."""
+        ends, and those too wherever foot_b is more than :data:`FOOT_END_WINDOW_M` from every
+        place it stood on them (a swing must not sweep the plate through its own face's module;
+        a step between two faces of one module leaves it near either face)."""
         d = foot_b_clearance(self.root, qs, self.foot_cubes)
         if not self.ends:
             return d
         feet = (self.root @ fk_batch(np.atleast_2d(qs)))[:, :3, 3]
+        stood: dict[bytes, tuple[np.ndarray, list[np.ndarray]]] = {}
         for cube, foot in self.ends:
-            away = np.linalg.norm(feet - foot, axis=1) > FOOT_END_WINDOW_M
+            stood.setdefault(cube.tobytes(), (cube, []))[1].append(foot)
+        for cube, places in stood.values():
+            away = np.all(
+                [np.linalg.norm(feet - foot, axis=1) > FOOT_END_WINDOW_M for foot in places], axis=0
+            )
             if away.any():
                 d[away] = np.minimum(d[away], foot_b_clearance(self.root, qs[away], cube[None]))
         return d
@@ -322,6 +345,20 @@ class ArmModel:
                 self.foot_clearance(qs) - FOOT_B_MARGIN_M,
             ]
         )
+
+    def counted_clearance(self, qs: np.ndarray) -> np.ndarray:
+        """``(N,)`` :meth:`clearance` where it decides the swing planner's counts: below every
+        threshold ``t`` in ``[0, SWING_CLEARANCE_M]`` exactly where :meth:`clearance` is (its value
+        may differ elsewhere). Cheaper: the cubes' distances are exact only up to the thresholds,
+        and the foot and self tests run only on postures still clear (>= 0) of the structure."""
+        d = chain_clearance(self.root, qs, self.cubes, exact_m=COLLISION_MARGIN_M + SWING_CLEARANCE_M)
+        d = d - COLLISION_MARGIN_M
+        tests = (lambda x: self.foot_clearance(x) - FOOT_B_MARGIN_M, lambda x: self_clearance(x) - SELF_GAP_M)
+        for test in tests:
+            clear = np.nonzero(d >= 0.0)[0]
+            if len(clear):
+                d[clear] = np.minimum(d[clear], test(qs[clear]))
+        return d
 
     def collides(self, qs: np.ndarray, clearance: float = 0.0) -> np.ndarray:
         """``(N,)`` whether each posture comes within ``clearance`` of a collision."""
@@ -358,6 +395,63 @@ def _upright(q: np.ndarray) -> np.ndarray:
     return np.array([q[0], 0.0, 0.0, 0.0, q[4]])
 
 
+#: Samples scored at a time while ranking candidate swings (a candidate stops being scored as soon
+#: as its counts so far show it cannot win).
+SCORE_CHUNK = 256
+
+
+class _Option:
+    """A candidate swing of :func:`plan_swing`, ranked by ``(hits, near, travel, index)``:
+    colliding samples, samples within :data:`SWING_CLEARANCE_M` of a collision (the tie-break),
+    joint travel, order of proposal. ``hits`` and ``near`` count the samples scored so far:
+    lower bounds until ``done``."""
+
+    def __init__(self, index: int, q1: np.ndarray, swing: Swing, model: ArmModel) -> None:
+        self.index, self.q1, self.swing, self.model = index, q1, swing, model
+        self.travel = float(np.abs(np.diff(swing.samples, axis=0)).sum())
+        self.inner = swing.samples[1:-1]
+        self.hits = self.near = self.scored = 0
+        # every sample is near the cube foot_a stands on (see ArmModel.always_near): known unscored
+        self.near_known = model.always_near
+        if self.near_known:
+            self.near = len(self.inner)
+        self.done = len(self.inner) == 0
+
+    def key(self) -> tuple[int, int, float, int]:
+        return self.hits, self.near, self.travel, self.index
+
+    def score_chunk(self) -> None:
+        """Score the next :data:`SCORE_CHUNK` samples."""
+        chunk = self.inner[self.scored : self.scored + SCORE_CHUNK]
+        clear = self.model.counted_clearance(chunk)
+        self.hits += int((clear < 0.0).sum())
+        if not self.near_known:
+            self.near += int((clear < SWING_CLEARANCE_M).sum())
+        self.scored += len(chunk)
+        self.done = self.scored == len(self.inner)
+
+    def score(self, best: _Option | None = None) -> None:
+        """Score the remaining samples; stop early once the counts so far show that this option
+        cannot rank before ``best`` (counts only grow; ``best`` is done)."""
+        while not self.done and (best is None or self.key() < best.key()):
+            self.score_chunk()
+
+
+def _leaders(options: list[_Option], k: int) -> list[_Option]:
+    """The ``k`` best of ``options``, in rank order, exactly: best first, the option with the
+    least key so far is scored on until it is done (its key is then final and below every other's
+    lower bound)."""
+    pool, out = list(options), []
+    while pool and len(out) < k:
+        o = min(pool, key=_Option.key)
+        if o.done:
+            out.append(o)
+            pool.remove(o)
+        else:
+            o.score_chunk()
+    return out
+
+
 def plan_swing(
     root: np.ndarray,
     q0: np.ndarray,
@@ -368,29 +462,56 @@ def plan_swing(
 ) -> tuple[int, np.ndarray, Swing]:
     """The swing from ``q0`` to one of ``ends`` (``(roll, q)``) with the fewest colliding samples,
     then the least joint travel: ``(colliding samples, q_end, swing)``. Direct swings first, then
-    through the upright arm, then (``rrt``, the costly last resort: seconds) RRT-Connect."""
-    options = []
+    through the upright arm, then (``rrt``, the costly last resort: seconds) RRT-Connect.
 
-    def add(q1: np.ndarray, height: float | tuple[float, float], vias: Sequence[np.ndarray] = ()) -> None:
-        sw = make_swing(q0, q1, height, vias, land)
-        clear = ArmModel.for_swing(root, cubes, [q0, q1]).clearance(sw.samples[1:-1])
-        hits = int((clear < 0.0).sum())
-        near = int((clear < SWING_CLEARANCE_M).sum())  # the tie-break
-        travel = float(np.abs(np.diff(sw.samples, axis=0)).sum())
-        options.append((hits, near, travel, len(options), q1, sw))
+    Candidates are scored lazily (most promising first, each only until it is sure to lose): the
+    same swing as scoring every sample of every candidate, at a fraction of the cost."""
+    options: list[_Option] = []
+    best: list[_Option] = []  # the best done option so far (an empty list before the first)
+    models: dict[bytes, ArmModel] = {}
+
+    def model_to(q1: np.ndarray) -> ArmModel:
+        key = q1.tobytes()
+        if key not in models:
+            models[key] = ArmModel.for_swing(root, cubes, [q0, q1])
+        return models[key]
+
+    def rank(new: list[_Option]) -> None:
+        for o in sorted(new, key=_Option.key):  # the most promising first: the rest lose soonest
+            o.score(best[0] if best else None)
+            if o.done and (not best or o.key() < best[0].key()):
+                best[:] = [o]
+
+    def propose(
+        q1: np.ndarray, height: float | tuple[float, float], vias: Sequence[np.ndarray] = ()
+    ) -> _Option:
+        o = _Option(len(options), q1, make_swing(q0, q1, height, vias, land), model_to(q1))
+        options.append(o)
+        return o
+
+    def leaders() -> list[_Option]:
+        """The :data:`RRT_ENDS` best options, exactly ranked; only their ends matter, so with a
+        single end any options will do."""
+        if all(o.q1 is options[0].q1 for o in options):
+            return options[:RRT_ENDS]
+        return _leaders(options, RRT_ENDS)
 
     for height in LIFTS_M:
-        for _, q1 in ends:
-            add(q1, height)
-        if min(o[0] for o in options) == 0:
+        rank([propose(q1, height) for _, q1 in ends])
+        if best[0].hits == 0:
             break
-    if min(o[0] for o in options) > 0:  # every direct swing touches: stand up straight between
-        for *_, q1, _ in sorted(options, key=lambda o: o[:4])[:RRT_ENDS]:
-            add(q1, L, [_upright(lift(q0)[-1]), _upright(lift(q1)[-1] if land else q1)])
-    if rrt and min(o[0] for o in options) > 0:  # that touches too: rest postures from RRT-Connect
+    if best[0].hits > 0:  # every direct swing touches: stand up straight between
+        rank(
+            [
+                propose(o.q1, L, [_upright(lift(q0)[-1]), _upright(lift(o.q1)[-1] if land else o.q1)])
+                for o in leaders()
+            ]
+        )
+    if rrt and best[0].hits > 0:  # that touches too: rest postures from RRT-Connect
         limits = np.asarray(JOINT_LIMITS_RAD)
-        for k, (*_, q1, _) in enumerate(sorted(options, key=lambda o: o[:4])[:RRT_ENDS]):
-            model = ArmModel.for_swing(root, cubes, [q0, q1])
+        for k, lead in enumerate(leaders()):
+            q1 = lead.q1
+            model = model_to(q1)
             h0, h1 = free_lift(q0, model.collides), free_lift(q1, model.collides) if land else 0.0
             if h0 is None or h1 is None or (not land and bool(model.collides(q1[None])[0])):
                 continue
@@ -399,19 +520,19 @@ def plan_swing(
             # straight joint line from a lower one first (cheap), then RRT-Connect from the highest
             low = next((h for h in (h0 / 2, h0 / 4) if edge_free(model.blocked(), lift(q0, h)[-1], b)), None)
             if low is not None:
-                add(q1, (low, h1))
-                if options[-1][0] == 0:
+                rank([propose(q1, (low, h1))])
+                if options[-1].hits == 0:  # a lower bound, > 0 wherever scoring stopped early
                     break
             a = lift(q0, h0)[-1]
             for blocked in (model.blocked_away_from(a, b), model.blocked()):
                 path = rrt_connect(blocked, a, b, limits, seed=k)
                 if path is not None:
-                    add(q1, (h0, h1), path[1:-1])
+                    rank([propose(q1, (h0, h1), path[1:-1])])
                     break
-            if options[-1][0] == 0:
+            if options[-1].hits == 0:
                 break
-    hits, _, _, _, q_end, sw = min(options, key=lambda o: o[:4])
-    return hits, q_end, sw
+    win = best[0]
+    return win.hits, win.q1, win.swing
 
 
 #: ``run(state, swing, target, dock)``: simulate ``swing`` from ``state`` towards the world pose

@@ -18,11 +18,7 @@ NOT_TABLES = {"arm_planning_tasks.json"}
 TABLES = sorted(p for p in LEADERBOARD.glob("*.json") if p.name not in NOT_TABLES)
 #: known departures from the schema, each strict: the test fails once the file is fixed, so that the
 #: entry is removed with it
-KNOWN = {
-    # the writer is fixed (per-suite numbers under "per_suite"); the file is from cfbfe70, before it,
-    # and regenerating it is the ~6 h learning benchmark
-    ("learning", "rows"): "rows carry per-suite keys that are not columns (steps, moves/LB by depth)",
-}
+KNOWN: dict[tuple[str, str], str] = {}
 
 
 def _params(check: str) -> list[Any]:

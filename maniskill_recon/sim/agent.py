@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import sapien
+import torch
 from mani_skill.agents.base_agent import BaseAgent, Keyframe
 from mani_skill.agents.controllers import PDJointPosControllerConfig, PDJointPosVelControllerConfig
 from mani_skill.agents.registration import register_agent
@@ -111,6 +112,14 @@ class Walker5(BaseAgent):
         if created:
             for controller in getattr(self.controller, "controllers", {}).values():
                 fast_drive_writes(controller)
+
+    def set_action(self, action: torch.Tensor) -> None:
+        """ManiSkill's, with its NaN check done by torch on the action tensor: ManiSkill's
+        ``np.isnan`` of the tensor goes through numpy's array protocol at every control step (a
+        third of ``set_action``'s own time in a profile of the demonstration generator)."""
+        if not self.scene.gpu_sim_enabled and bool(torch.isnan(torch.as_tensor(action)).any()):
+            raise ValueError("Action cannot be NaN. Environment received:", action)
+        self.controller.set_action(action)
 
     def _after_init(self) -> None:
         # Handles on the two docking feet (their link frames are the kinematics' foot frames).

@@ -13,7 +13,10 @@ hold successes); the summary says how many were not.
 Cost per episode: the reset's oracle sampling (:class:`~maniskill_recon.sim.randomization.HandlingSampler`)
 and ManiSkill's per-step work. The recording adds little: the state after every step is read from
 the bodies (:func:`~maniskill_recon.sim.fast_reads.sim_state_of`) and :func:`buffered_recorder`
-joins the step arrays once per episode; both give ManiSkill's own files.
+joins the step arrays once per episode; both give ManiSkill's own files. With one env on the CPU
+the tasks' per-step bookkeeping takes shortcuts (``SINGLE_ENV_SHORTCUTS``: the latch, dock and
+fail masks as Python floats, pure reads skipped where they decide nothing) that give the same
+files bit for bit (``tests/test_handling_fast.py``).
 """
 
 from __future__ import annotations
@@ -78,10 +81,13 @@ def _joined(first: Any, rows: list[Any]) -> Any:
 def _row(x: Any) -> Any:
     """``common.to_numpy(common.batch(x))`` of one step's value (a leading axis of 1), copied (the
     row is kept until the episode is flushed, and the env may reuse its tensors)."""
+    if isinstance(x, torch.Tensor):
+        try:  # a CPU tensor without grad (every one the CPU env gives): its own array
+            return x.numpy()[None].copy()
+        except (RuntimeError, TypeError):
+            return x.detach().cpu().numpy()[None].copy()
     if isinstance(x, dict):
         return {k: _row(v) for k, v in x.items()}
-    if isinstance(x, torch.Tensor):
-        return x.detach().cpu().numpy()[None].copy()
     if isinstance(x, np.ndarray):
         return x.reshape(1, 1).copy() if x.shape == () else x[None].copy()
     from mani_skill.utils import common

@@ -94,35 +94,52 @@ def drive_targets_of(articulation: Any) -> torch.Tensor:
     return torch.from_numpy(np.concatenate([j.drive_target for j in joints]))[None]
 
 
+def _state_layout(scene: Any) -> tuple[list[tuple[str, Any, Any]], list[tuple[str, Any, Any, Any]]]:
+    """The bodies :func:`sim_state_of` reads, resolved once per scene (its registry is fixed once
+    the scene is loaded, and an actor's body type is fixed when it is built): ``(name, entity,
+    dynamic body or None)`` per non-static actor, ``(name, root link, root body, articulation)``
+    per articulation."""
+    reg = scene.state_dict_registry
+    key = (len(reg.actors), len(reg.articulations))
+    cached = scene.__dict__.get("_recon_state_layout")
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    actors = [
+        (name, a._objs[0], a._bodies[0] if a.px_body_type == "dynamic" else None)
+        for name, a in reg.actors.items()
+        if a.px_body_type != "static"
+    ]
+    arts = [
+        (name, art.root._objs[0], art.root._bodies[0], art._objs[0])
+        for name, art in reg.articulations.items()
+    ]
+    scene.__dict__["_recon_state_layout"] = (key, (actors, arts))
+    return actors, arts
+
+
 def sim_state_of(scene: Any) -> dict:
     """``scene.get_sim_state()`` (ManiSkill's state of every non-static actor and every
     articulation, float32 ``(1, D)`` tensors), read from the SAPIEN bodies directly on the CPU
     backend with one env: ``RecordEpisode`` takes it after every step, and ManiSkill builds each
-    actor's row through ``Pose.create`` and several tensor copies."""
+    actor's row through ``Pose.create`` and several tensor copies. The actors' rows are rows of
+    one fresh array per call (the bodies to read are resolved once per scene)."""
     if scene.gpu_sim_enabled or scene.num_envs != 1:
         return scene.get_sim_state()
-    reg = scene.state_dict_registry
-    actors: dict[str, torch.Tensor] = {}
-    for name, actor in reg.actors.items():
-        kind = actor.px_body_type
-        if kind == "static":
-            continue
-        row = np.zeros((1, 13), dtype=np.float32)  # kinematic actors: zero velocities, as ManiSkill's
-        pose = actor._objs[0].pose
-        row[0, :3], row[0, 3:7] = pose.p, pose.q
-        if kind == "dynamic":
-            body = actor._bodies[0]
-            row[0, 7:10], row[0, 10:13] = body.linear_velocity, body.angular_velocity
-        actors[name] = torch.from_numpy(row)
-    arts: dict[str, torch.Tensor] = {}
-    for name, art in reg.articulations.items():
-        root, px = art.root, art._objs[0]
-        pose, body = root._objs[0].entity_pose, root._bodies[0]
-        parts = (pose.p, pose.q, body.linear_velocity, body.angular_velocity, px.qpos, px.qvel)
-        arts[name] = torch.from_numpy(np.concatenate(parts).astype(np.float32, copy=False)[None])
+    actors, arts = _state_layout(scene)
     out: dict = {}
     if actors:
-        out["actors"] = actors
+        rows = np.zeros((len(actors), 13), dtype=np.float32)  # kinematic: zero velocities, as ManiSkill's
+        for row, (_, entity, body) in zip(rows, actors, strict=True):
+            pose = entity.pose
+            row[:3], row[3:7] = pose.p, pose.q
+            if body is not None:
+                row[7:10], row[10:13] = body.linear_velocity, body.angular_velocity
+        out["actors"] = {name: torch.from_numpy(rows[i : i + 1]) for i, (name, _, _) in enumerate(actors)}
     if arts:
-        out["articulations"] = arts
+        state: dict[str, torch.Tensor] = {}
+        for name, root, body, px in arts:
+            pose = root.entity_pose
+            parts = (pose.p, pose.q, body.linear_velocity, body.angular_velocity, px.qpos, px.qvel)
+            state[name] = torch.from_numpy(np.concatenate(parts).astype(np.float32, copy=False)[None])
+        out["articulations"] = state
     return out

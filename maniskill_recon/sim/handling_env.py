@@ -29,7 +29,7 @@ from maniskill_recon.motion import joint_positions
 from maniskill_recon.motion.handling import DOCK_WINDOW_M, HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.oracle import ORACLE
 from maniskill_recon.sim import reward as rewards
-from maniskill_recon.sim.fast_reads import pose_of
+from maniskill_recon.sim.fast_reads import pose_of, raw_pose_of
 from maniskill_recon.sim.handling_state import LatchState
 from maniskill_recon.sim.randomization import HandlingSampler, TaskSpec, task_source
 from maniskill_recon.sim.structure_env import (
@@ -56,6 +56,12 @@ def compose_raw_poses(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         -1,
     )
     return torch.cat([p, q], -1)
+
+
+@functools.cache
+def _f32(x: float) -> float:
+    """``x`` rounded to float32: what a float32 tensor is compared with when compared with ``x``."""
+    return float(np.float32(x))
 
 
 class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
@@ -387,43 +393,73 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
         self._step_errors = None
         if self.gpu_sim_enabled:
             self.scene._gpu_fetch_all()
+        # one env on the CPU: the masks' comparisons as Python floats against the float32
+        # tolerances (what the tensor comparisons compute), so that a step where nothing latches
+        # or docks, nearly all of them, builds no mask tensors
+        single = self._single_cpu
         foot_errors = self._foot_errors()
         dist, angle, roll = foot_errors
         tol = self.DYNAMIC_LATCH_POS_TOL if self.dynamic_payload else self.LATCH_POS_TOL
-        latch = ~self._grasped & ~self._docked & (dist < tol) & (angle < self.LATCH_ANGLE_TOL)
-        latch &= not self.free_bus
-        self._roll = torch.where(latch, roll, self._roll)
-        self._grasped |= latch
-        if self.dynamic_payload and not self.free_bus and bool(latch[0]):
-            self._latch()
+        if single:
+            grasped = bool(self._grasped[0])
+            may_latch = not (grasped or self.free_bus or bool(self._docked[0]))
+            may_latch = may_latch and float(dist[0]) < _f32(tol)
+            may_latch = may_latch and float(angle[0]) < _f32(self.LATCH_ANGLE_TOL)
+        if not single or may_latch:
+            latch = ~self._grasped & ~self._docked & (dist < tol) & (angle < self.LATCH_ANGLE_TOL)
+            latch &= not self.free_bus
+            self._roll = torch.where(latch, roll, self._roll)
+            self._grasped |= latch
+            if self.dynamic_payload and not self.free_bus and bool(latch[0]):
+                self._latch()
+            grasped = single and bool(self._grasped[0])
         self._carry()
         goal_errors: tuple[torch.Tensor, torch.Tensor] | None = self._goal_errors()
         pos_err, ang_err = goal_errors
-        release = self._grasped & (pos_err <= self.SUCCESS_POS_TOL) & (ang_err <= self.SUCCESS_ANGLE_TOL)
-        if self.dynamic_payload:
-            # docked once the arm has brought the module within tolerance and it has come to rest
-            v_rel, w_rel = self._carried_velocity_in_bus()
-            v, w = torch.linalg.norm(v_rel, dim=-1), torch.linalg.norm(w_rel, dim=-1)
-            release &= (v < self.REST_SPEED) & (w < self.REST_ANGULAR_SPEED)
-        if bool(release.any()):
-            # the docking error, measured before the latch to the structure (and any snap)
-            self._dock_pos_err = torch.where(release, pos_err, self._dock_pos_err)
-            self._dock_ang_err = torch.where(release, ang_err, self._dock_ang_err)
-            self._grasped &= ~release
-            self._docked |= release
-            if self.dynamic_payload:
-                self._release()
-            else:
-                cur = self.carried.pose.raw_pose
-                self.carried.set_pose(Pose.create(torch.where(release[:, None], self._goal, cur)))
-                goal_errors = None  # the module was snapped onto its target
-        self._any_grasped = bool(self._grasped.any())
+        if single:
+            may_release = grasped and float(pos_err[0]) <= _f32(self.SUCCESS_POS_TOL)
+            may_release = may_release and float(ang_err[0]) <= _f32(self.SUCCESS_ANGLE_TOL)
+        if not single or may_release:
+            release = self._grasped & (pos_err <= self.SUCCESS_POS_TOL) & (ang_err <= self.SUCCESS_ANGLE_TOL)
+            if self.dynamic_payload and bool(release.any()):
+                # docked once the arm has brought the module within tolerance and it has come
+                # to rest (the velocities are read only where some env is within tolerance:
+                # they decide nothing elsewhere)
+                v_rel, w_rel = self._carried_velocity_in_bus()
+                v, w = torch.linalg.norm(v_rel, dim=-1), torch.linalg.norm(w_rel, dim=-1)
+                release &= (v < self.REST_SPEED) & (w < self.REST_ANGULAR_SPEED)
+            if bool(release.any()):
+                goal_errors = self._dock(release, pos_err, ang_err, goal_errors)
+            self._any_grasped = bool(self._grasped.any())
+        else:
+            self._any_grasped = grasped
         if self.gpu_sim_enabled:
             self.scene.px.gpu_apply_rigid_dynamic_data()
         elif goal_errors is not None:
             # for this step's evaluate (get_info follows at once): nothing moved since (a latch
             # or a release changes no pose); it takes them once, then computes its own
             self._step_errors = (foot_errors, goal_errors)
+
+    def _dock(
+        self,
+        release: torch.Tensor,
+        pos_err: torch.Tensor,
+        ang_err: torch.Tensor,
+        goal_errors: tuple[torch.Tensor, torch.Tensor],
+    ) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The envs of ``release`` dock: their docking error is recorded (measured before the
+        latch to the structure, and any snap) and foot_b lets go. Returns the goal errors that
+        still hold (None once a kinematic module was snapped onto its target)."""
+        self._dock_pos_err = torch.where(release, pos_err, self._dock_pos_err)
+        self._dock_ang_err = torch.where(release, ang_err, self._dock_ang_err)
+        self._grasped &= ~release
+        self._docked |= release
+        if self.dynamic_payload:
+            self._release()
+            return goal_errors
+        cur = self.carried.pose.raw_pose
+        self.carried.set_pose(Pose.create(torch.where(release[:, None], self._goal, cur)))
+        return None
 
     def _carried_velocity_in_bus(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The carried module's linear and angular velocity relative to the structure (world
@@ -448,23 +484,47 @@ class SpacecraftHandlingEnv(LatchState, SpacecraftStructureEnv):
         out = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         if self.gpu_sim_enabled:
             return out
-        s = self.setup
-        p = self.in_bus(pose_of(self.carried)).p[0].cpu().numpy().astype(float)
-        start = self._module_poses[self.carried_index][:3].cpu().numpy().astype(float)
-        near = min(float(np.linalg.norm(p - e)) for e in (start, s.goal_pose[:3, 3])) <= L + DOCK_WINDOW_M
-        carried = f"module_{s.move.module}"
-        feet = {"foot_a": {self._stand_on}} if self._stand_on else {}
+        carried, feet, ends = self._contact_context()
+        if self.free_bus:
+            p = self.in_bus(pose_of(self.carried)).p[0].cpu().numpy().astype(float)
+        else:  # the world frame is the bus frame: the body's own float32 position
+            p = raw_pose_of(self.carried)[:3].astype(float)
+        near = min(float(np.linalg.norm(p - e)) for e in ends) <= L + DOCK_WINDOW_M
         found = contacts.step_contacts(self.scene, carried, near, feet, module_at=self._module_at_or_none())
         out[0] = any(unexpected > 0.0 for _, unexpected in found.values())
         return out
+
+    def _contact_context(self) -> tuple[str, dict[str, set[str | None]], tuple[np.ndarray, np.ndarray]]:
+        """The carried module's name, the modules each foot may touch, and the module's start
+        and target positions (float): fixed for an episode, so built once for it (its setup and
+        its scene's module poses)."""
+        s, start = self.setup, self._module_poses[self.carried_index]
+        cached = self.__dict__.get("_contact_ctx")
+        if cached is None or cached[0] is not s or cached[1] is not start:
+            feet = {"foot_a": {self._stand_on}} if self._stand_on else {}
+            ends = (start[:3].cpu().numpy().astype(float), s.goal_pose[:3, 3])
+            cached = self._contact_ctx = (s, start, (f"module_{s.move.module}", feet, ends))
+        return cached[2]
 
     def _module_at_or_none(self) -> Any:
         return self.module_at if self.free_bus else None
 
     def _fail(self) -> torch.Tensor:
         """(B,) the fail conditions (see the class docstring)."""
+        if self._single_cpu:
+            return torch.tensor([self._fails_single()], device=self.device)
         far = torch.linalg.norm(pose_of(self.carried).p - self._base_raw[:, :3], dim=-1) > ARM_LENGTH_M + L
         return self._unexpected_contact() | self._joints_at_limit() | (far & ~self._docked)
+
+    def _fails_single(self) -> bool:
+        """:meth:`_fail` of one env on the CPU, its conditions tested in turn (each is a pure
+        read) and compared as Python floats against the float32 threshold."""
+        if bool(self._unexpected_contact()[0]) or self._joint_at_limit_single():
+            return True
+        if bool(self._docked[0]):
+            return False
+        dist = torch.linalg.norm(pose_of(self.carried).p - self._base_raw[:, :3], dim=-1)
+        return float(dist[0]) > _f32(ARM_LENGTH_M + L)
 
     # -- task interface -----------------------------------------------------------------------
     #: The errors the last control step measured after its physics, for its own evaluate only.

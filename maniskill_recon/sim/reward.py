@@ -26,6 +26,17 @@ def progress(dist: torch.Tensor, angle: torch.Tensor, d0: torch.Tensor, a0: torc
 def handling_reward(info: dict[str, torch.Tensor], scales: dict[str, torch.Tensor]) -> torch.Tensor:
     """``SpacecraftHandling-v1``: reach (foot_b to the grasp face) in ``[0, 1]``; grasped, 2 plus
     the carry (the module to its target) in ``[2, 4]``; docked (success) 5."""
+    success = info["success"]
+    if success.numel() == 1 and success.device.type == "cpu":
+        # one env: only the stage it is in is computed (the same values the selections give)
+        if bool(success[0]):
+            return torch.full_like(info["module_to_goal_dist"], HANDLING_MAX_REWARD)
+        if bool(info["is_grasped"][0]) or bool(info["is_docked"][0]):
+            d, a = info["module_to_goal_dist"], info["module_to_goal_angle"]
+            return 2.0 + 2.0 * progress(d, a, scales["carry_d0"], scales["carry_a0"])
+        return progress(
+            info["foot_to_grasp_dist"], info["foot_to_grasp_angle"], scales["reach_d0"], scales["reach_a0"]
+        )
     reach = progress(
         info["foot_to_grasp_dist"], info["foot_to_grasp_angle"], scales["reach_d0"], scales["reach_a0"]
     )
@@ -39,6 +50,9 @@ def handling_reward(info: dict[str, torch.Tensor], scales: dict[str, torch.Tenso
 
 def walk_reward(info: dict[str, torch.Tensor], scales: dict[str, torch.Tensor]) -> torch.Tensor:
     """``SpacecraftWalkStep-v1``: foot_b to the foothold in ``[0, 1]``; success 2."""
+    success = info["success"]
+    if success.numel() == 1 and success.device.type == "cpu" and bool(success[0]):
+        return torch.full_like(info["foot_to_target_dist"], WALK_MAX_REWARD)
     reach = progress(
         info["foot_to_target_dist"], info["foot_to_target_angle"], scales["reach_d0"], scales["reach_a0"]
     )

@@ -153,17 +153,48 @@ class SpacecraftStructureEnv(EpisodeMixin, BaseEnv):
         return state
 
     # -- fail -------------------------------------------------------------------------------------
+    #: Whether one env on the CPU takes the per-step shortcuts (Python floats for the masks,
+    #: pure reads skipped where they decide nothing): the same values as the tensor code, which
+    #: ``tests/test_handling_fast.py`` runs with this off to compare.
+    SINGLE_ENV_SHORTCUTS = True
+
+    @property
+    def _single_cpu(self) -> bool:
+        """Whether the per-step shortcuts of one env on the CPU apply."""
+        return self.SINGLE_ENV_SHORTCUTS and not self.gpu_sim_enabled and self.num_envs == 1
+
     def _joints_at_limit(self) -> torch.Tensor:
         """(B,) whether a joint is driven into its limit: at it (within
         ``JOINT_LIMIT_MARGIN_RAD``) with its drive target beyond it (a planned path may reach a
         limit, the roll joints' +-pi; pushing through it is what fails)."""
+        if self._single_cpu:
+            return torch.tensor([self._joint_at_limit_single()], device=self.device)
+        at_lo, below_lo, at_hi, above_hi = self._limit_bounds()
         q = self.agent.robot.get_qpos()[:, :5]
         target = drive_targets_of(self.agent.robot)[:, :5]
+        return (((q <= at_lo) & (target < below_lo)) | ((q >= at_hi) & (target > above_hi))).any(dim=-1)
+
+    def _limit_bounds(self) -> tuple[torch.Tensor, ...]:
+        """The float32 bounds :meth:`_joints_at_limit` compares with: ``lo + m``, ``lo - m``,
+        ``hi - m``, ``hi + m`` (``(5,)`` each, computed once as the tensor expression would)."""
         if getattr(self, "_limits", None) is None:
-            self._limits = tuple(self._tensor(np.array(v)) for v in zip(*JOINT_LIMITS_RAD, strict=True))
-        lo, hi = self._limits
-        m = JOINT_LIMIT_MARGIN_RAD
-        return (((q <= lo + m) & (target < lo - m)) | ((q >= hi - m) & (target > hi + m))).any(dim=-1)
+            lo, hi = (self._tensor(np.array(v)) for v in zip(*JOINT_LIMITS_RAD, strict=True))
+            m = JOINT_LIMIT_MARGIN_RAD
+            self._limits = (lo + m, lo - m, hi - m, hi + m)
+        return self._limits
+
+    def _joint_at_limit_single(self) -> bool:
+        """:meth:`_joints_at_limit` of one env on the CPU: the same float32 comparisons, as Python
+        floats (a float32 compares exactly as a float), on the PhysX joints' own values."""
+        bounds = self.__dict__.get("_limit_rows")
+        if bounds is None:
+            bounds = self._limit_rows = list(zip(*(b.tolist() for b in self._limit_bounds()), strict=True))
+        q = self.agent.robot._objs[0].qpos[:5].tolist()
+        targets = drive_targets_of(self.agent.robot)[0, :5].tolist()
+        return any(
+            (qi <= at_lo and ti < below_lo) or (qi >= at_hi and ti > above_hi)
+            for qi, ti, (at_lo, below_lo, at_hi, above_hi) in zip(q, targets, bounds, strict=True)
+        )
 
     def _view_points(self) -> np.ndarray:
         """World points (``(n, 3)``) the cameras must see besides the structure."""

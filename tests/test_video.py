@@ -221,3 +221,22 @@ def test_recorded_states_round_trip_through_a_file(tmp_path: Path) -> None:
         assert pa.keys() == pb.keys() and all(np.array_equal(pa[k], pb[k]) for k in pa)
     with pytest.raises(ReconError, match="states of task 'example-L4', not 'default16'"):
         load_samples(tmp_path / "s.npz", bundled_task("default16"))
+
+
+def test_pictures_and_maniskill_envs_share_one_process() -> None:
+    """A process holds one render device: a picture drawn before an env is made (a video, then a
+    demo dataset, in one test session) must not make the env fail, nor the other way round."""
+    import subprocess
+    import sys
+
+    code = (
+        "from maniskill_recon.assets import bundled_task\n"
+        "from maniskill_recon.render.scene import SceneRenderer\n"
+        "from maniskill_recon.sim.demos import make_demo_env\n"
+        "SceneRenderer(bundled_task('example-L4'), 32, 24).picture()\n"
+        "make_demo_env('SpacecraftHandling-v1').close()\n"
+        "SceneRenderer(bundled_task('example-L4'), 32, 24).picture()\n"
+        "print('both')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("both"), out.stderr[-2000:]

@@ -21,6 +21,8 @@ from maniskill_recon.motion.handling import L, pose_matrix
 from maniskill_recon.render.palette import GHOST_RGBA, RGB, palette, unit
 from maniskill_recon.render.recorder import Sample
 
+#: SAPIEN's render device for the pictures: the one the project's envs render on.
+RENDER_DEVICE = "cpu"
 #: Vertical field of view of the video camera (rad).
 FOV_Y = 0.9
 #: Where hidden things wait (a SAPIEN visual cannot be removed cheaply; far behind the camera).
@@ -53,7 +55,11 @@ class SceneRenderer:
         # than half its cost on a CPU rasteriser, which is most of a video's rendering time.
         sapien.render.set_camera_shader_dir("minimal")
         sapien.render.set_picture_format("Color", "r32g32b32a32sfloat")
-        scene = self.scene = sapien.Scene()
+        # on the render device this project's ManiSkill envs use (``render_backend="cpu"``): a
+        # process can hold one, and a scene on SAPIEN's default device first would make every
+        # env after it fail ("only supports single-GPU rendering"), and the other way round
+        systems = [sapien.physx.PhysxCpuSystem(), sapien.render.RenderSystem(sapien.Device(RENDER_DEVICE))]
+        scene = self.scene = sapien.Scene(systems)
         scene.set_ambient_light([0.35, 0.35, 0.38])
         scene.add_directional_light([-0.4, 0.6, -1.0], [0.9, 0.9, 0.85])
         scene.add_directional_light([0.6, -0.3, 0.4], [0.35, 0.35, 0.4])

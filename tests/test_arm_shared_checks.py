@@ -79,11 +79,50 @@ def test_the_incumbent_answers_only_with_fewer_carries(monkeypatch: pytest.Monke
     def searched(plan, **info):  # noqa: ANN001, ANN202
         return lambda *a: PlanResult("arm_aware", plan, lb, False, 1.0, 7, {"method": "greedy", **info})
 
-    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: policy_plan)
+    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: (policy_plan, "il_a3c"))
     monkeypatch.setattr(arm_search, "_search", searched(search_plan))
     res = arm_search.arm_aware(task, time_limit=10.0)
     assert res.plan is search_plan and res.info["method"] == "greedy" and res.info["incumbent"] == lb + 2
+    assert res.info["incumbent_policy"] == "il_a3c"
     monkeypatch.setattr(arm_search, "_search", searched(None, reason="no plan found", exhausted=True))
     res = arm_search.arm_aware(task, time_limit=10.0)
     assert res.plan is policy_plan and res.info["method"] == "policy" and res.info["search_exhausted"]
     assert "reason" not in res.info and not res.optimal
+
+
+def test_the_incumbent_is_the_shortest_policy_plan_and_an_optimal_one_stops_the_list(
+    monkeypatch: pytest.MonkeyPatch,
+):
+    import maniskill_recon.planners.policy as policy
+    import maniskill_recon.planners.policy_arm as policy_arm
+    from maniskill_recon.model.errors import ReconError
+
+    task = bundled_task("line6")
+    lb = task.lower_bound()
+    lengths: dict[str, int | None] = {}
+    asked: list[str] = []
+
+    def fake_load(name):  # noqa: ANN001, ANN202
+        if lengths.get(name, 0) is None:
+            raise ReconError(f"no released checkpoint {name}")
+        return name
+
+    def fake_greedy(task, model, name, time_limit):  # noqa: ANN001, ANN202
+        asked.append(model)
+        n = lengths[model]
+        plan = None if n < 0 else Plan(task.name, [None] * n)  # type: ignore[list-item]
+        return PlanResult(name, plan, lb, n == lb, 0.1, 1, {})
+
+    monkeypatch.setattr(policy, "load_policy", fake_load)
+    monkeypatch.setattr(policy_arm, "policy_arm_greedy", fake_greedy)
+    monkeypatch.setattr(arm_search, "INCUMBENT_POLICIES", ("goal", "own"))
+    lengths.update(goal=lb + 3, own=lb + 1)
+    plan, by = arm_search._incumbent(task, 1.0)
+    assert (len(plan.moves), by, asked) == (lb + 1, "own", ["goal", "own"])
+    asked.clear()
+    lengths.update(goal=lb, own=lb + 1)
+    plan, by = arm_search._incumbent(task, 1.0)
+    assert (len(plan.moves), by, asked) == (lb, "goal", ["goal"])  # optimal: "own" is never asked
+    asked.clear()
+    lengths.update(goal=None, own=-1)  # no checkpoint, and no plan
+    assert arm_search._incumbent(task, 1.0) is None and asked == ["own"]

@@ -72,3 +72,16 @@ def test_the_policys_own_orientations_solve_line6() -> None:
     assert masked.plan is None and masked.info["stopped"] == "limit"
     with pytest.raises(ValueError, match="orientations must be"):
         policy_arm_greedy(task, model, "il_a3c_arm", orientations="all")
+
+
+def test_the_policy_trained_on_random_targets_plans_an_unseen_target_for_the_arm() -> None:
+    """il_a3c_goal (random targets) on a scramble of an unseen 16-module target: a short plan that
+    the arm can carry out, where il_a3c (default16's target only) needed 48 carries (LB 7)."""
+    from maniskill_recon.bench.arm_planning import suite_tasks
+    from maniskill_recon.model.checker import check_plan
+
+    task = suite_tasks("unseen16", 1, 0, ())[0]
+    res = plan(task, "il_a3c_goal_arm", time_limit=60)
+    assert res.plan is not None and check_plan(task, res.plan).ok
+    assert count_executable(task, res.plan)["executable"] == len(res.plan.moves)
+    assert len(res.plan.moves) <= 2 * task.lower_bound()

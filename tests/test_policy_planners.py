@@ -17,7 +17,7 @@ def test_missing_checkpoint_is_a_clear_error(tmp_path, monkeypatch):
         plan(default_task(), "il_a3c")
 
 
-@pytest.mark.parametrize("name", ["il", "il_a3c", "il_a3c_beam", "sac", "il_ppo", "il_sac"])
+@pytest.mark.parametrize("name", ["il", "il_a3c", "il_a3c_goal", "il_a3c_beam", "sac", "il_ppo", "il_sac"])
 def test_released_policies_solve_shallow_scrambles(name):
     base = default_task()
     rng = np.random.default_rng(123)

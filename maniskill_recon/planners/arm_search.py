@@ -38,12 +38,14 @@ its neighbours are in place costs thousands of relay checks); so when it neither
 exhausts the model within half the budget (5% above 6 modules), the greedy repair of a lattice plan
 (:mod:`.arm_aware`, ``arm_greedy``) gets the rest of the budget.
 
-Before either, the released sequence policy gets :data:`POLICY_SHARE` of the budget, greedy over the
-moves the arm can carry out (``il_a3c_arm``, :mod:`.policy_arm`): its plan, when it finds one, is the
-incumbent, and the answer is the one with fewer carries (the search's on a tie: it counts its walks
-and may prove optimality). The policy is not restricted to the search's move model (any orientation
-it ranks), so an exhausted search with an incumbent is not a proof that no plan exists; the answer
-is then the incumbent. ``info["incumbent"]`` has its carries (None when it found no plan).
+Before either, each released sequence policy of :data:`INCUMBENT_POLICIES` gets :data:`POLICY_SHARE`
+of the budget, greedy over the moves the arm can carry out (``il_a3c_goal_arm``, ``il_a3c_arm``,
+:mod:`.policy_arm`): the shortest of their plans is the incumbent, and the answer is the one with
+fewer carries (the search's on a tie: it counts its walks and may prove optimality). The policies are
+not restricted to the search's move model (any orientation they rank), so an exhausted search with
+an incumbent is not a proof that no plan exists; the answer is then the incumbent.
+``info["incumbent"]`` has its carries (None when no policy found a plan) and
+``info["incumbent_policy"]`` the policy that found it.
 """
 
 from __future__ import annotations
@@ -78,10 +80,12 @@ LARGE_WEIGHT = 3.0
 #: expanded 9-17 states in 18 s and answered no bundled or benchmark task).
 SEARCH_SHARE = 0.5
 LARGE_SEARCH_SHARE = 0.05
-#: share of the budget the released policy (``il_a3c_arm``) gets first, for an incumbent plan
+#: share of the budget each released policy gets first, for an incumbent plan
 POLICY_SHARE = 0.1
-#: the released policy that gives the incumbent
-INCUMBENT_POLICY = "il_a3c"
+#: the released policies that give the incumbent, in this order: the one trained on random targets
+#: (unseen targets: 11 carries where ``il_a3c`` needs 48-62), then the one trained on default16's
+#: target (which solves the bundled tasks that the other loops on)
+INCUMBENT_POLICIES = ("il_a3c_goal", "il_a3c")
 
 
 def _angle(a: int, b: int) -> float:
@@ -323,7 +327,7 @@ def arm_aware(
     weight: float | None = None,
     max_states: int | None = None,
 ) -> PlanResult:
-    """The released policy's incumbent (:data:`POLICY_SHARE` of the budget), then the A* (default
+    """The released policies' incumbent (:data:`POLICY_SHARE` of the budget each), then the A* (default
     budget 120 s); when it neither finds a plan nor exhausts the move model
     within :data:`SEARCH_SHARE` of the budget, the greedy repair (``arm_greedy``) gets the rest.
     Above :data:`EXACT_MODULES` modules the greedy repair goes first, with all but
@@ -333,12 +337,15 @@ def arm_aware(
     deadline = Deadline(DEFAULT_TIME_LIMIT_S if time_limit is None else time_limit)
     budget = deadline.remaining() or 0.0
     lb = task.lower_bound()
-    incumbent = _incumbent(task, POLICY_SHARE * budget)
+    found = _incumbent(task, POLICY_SHARE * budget)
+    incumbent, by = (None, None) if found is None else found
     if incumbent is not None and len(incumbent.moves) == lb:  # optimal: nothing to search for
         info = {"method": "policy", "carries": lb, "walking_steps": None, "incumbent": lb}
+        info["incumbent_policy"] = by
         return PlanResult("arm_aware", incumbent, lb, True, deadline.elapsed(), 0, info)
     res = _search(task, deadline, deadline.remaining() or 0.0, seed, weight, max_states)
     res.info["incumbent"] = None if incumbent is None else len(incumbent.moves)
+    res.info["incumbent_policy"] = by
     if incumbent is None or (res.plan is not None and len(res.plan.moves) <= len(incumbent.moves)):
         return res
     info = {**res.info, "method": "policy", "carries": len(incumbent.moves), "walking_steps": None}
@@ -350,18 +357,26 @@ def arm_aware(
     return PlanResult("arm_aware", incumbent, lb, n == lb, deadline.elapsed(), res.expanded, info)
 
 
-def _incumbent(task: Task, time_limit: float) -> Plan | None:
-    """The released policy's plan over executable moves within ``time_limit``, if it finds one
-    (None too when the checkpoint is not there: the search does not need it)."""
+def _incumbent(task: Task, time_limit: float) -> tuple[Plan, str] | None:
+    """The shortest plan over executable moves of the :data:`INCUMBENT_POLICIES` (``time_limit`` each)
+    and the policy that found it; None when none did (a policy whose checkpoint is not there is
+    skipped: the search does not need it). An optimal one (LB carries) ends the list early."""
     from maniskill_recon.model.errors import ReconError
     from maniskill_recon.planners.policy import load_policy
     from maniskill_recon.planners.policy_arm import policy_arm_greedy
 
-    try:
-        model = load_policy(INCUMBENT_POLICY)
-    except ReconError:
-        return None
-    return policy_arm_greedy(task, model, f"{INCUMBENT_POLICY}_arm", time_limit).plan
+    best: tuple[Plan, str] | None = None
+    for name in INCUMBENT_POLICIES:
+        try:
+            model = load_policy(name)
+        except ReconError:
+            continue
+        plan = policy_arm_greedy(task, model, f"{name}_arm", time_limit).plan
+        if plan is not None and (best is None or len(plan.moves) < len(best[0].moves)):
+            best = (plan, name)
+            if len(plan.moves) == task.lower_bound():
+                break
+    return best
 
 
 def _search(

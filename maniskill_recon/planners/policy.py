@@ -1,9 +1,13 @@
 """Planners from learned policies: greedy masked roll-outs and policy-guided beam search.
 
-``il``, ``il_a3c``, ``a3c``, ``ppo``, ``sac``, ``il_ppo``, ``il_sac``: the released checkpoint
-(``assets/checkpoints/<name>.safetensors``, from ``recon bench learning`` or the README's commands) acts
-greedily with the legal-action mask until the target is reached, a state repeats or the step limit
-(4N) is hit.
+``il``, ``il_a3c``, ``il_a3c_goal``, ``a3c``, ``ppo``, ``sac``, ``il_ppo``, ``il_sac``: the released
+checkpoint (``assets/checkpoints/<name>.safetensors``, from ``recon bench learning`` or the README's
+commands) acts greedily with the legal-action mask until the target is reached, a state repeats or
+the step limit (4N) is hit. ``il_a3c`` is trained on default16's target only (the paper's task);
+``il_a3c_goal`` is the paper's pipeline on random targets (8-24 modules, seed 1 of
+``recon bench learning --targets random``, leaderboard/learning.md): it generalises to unseen targets,
+and on default16 itself it is the weaker one (its bundled task loops; 17 of 20 depth-16 scrambles
+against ``il_a3c``'s 19).
 ``il_a3c_beam``: beam search whose children are the policy's top moves of every beam state, ranked by
 (LB after the move, summed policy log-probability), duplicate states dropped; the shorter of its plan
 and the greedy roll-out's. It measures what search adds to a learned policy.
@@ -149,6 +153,7 @@ def _greedy_planner(name: str, doc: str) -> None:
 for _name, _doc in [
     ("il", "the behaviour-cloned (IL) policy"),
     ("il_a3c", "the IL + A3C policy (the paper's method)"),
+    ("il_a3c_goal", "the IL + GAIL + A3C policy trained on random targets (goal-conditioned)"),
     ("a3c", "A3C from scratch"),
     ("ppo", "PPO from scratch"),
     ("sac", "discrete SAC from scratch"),

@@ -1,11 +1,11 @@
 """Learned policies restricted to the moves the walking arm can carry out.
 
-``il_a3c_arm`` and ``il_arm``: the released policy acts greedily over the moves the walking arm can
-do from where it stands, instead of every legal lattice move. It is the policy renormalised over
-the executable moves: at each state the actions are tried in the order of the policy's logits and
-the first one that the arm can do (the executability oracle,
-:func:`~maniskill_recon.motion.feasibility.executable`) and that leads to a state not seen before is
-taken, at a few oracle calls a step instead of the hundreds a full mask costs.
+``il_a3c_arm``, ``il_a3c_goal_arm`` and ``il_arm``: the released policy acts greedily over the moves
+the walking arm can do from where it stands, instead of every legal lattice move. It is the policy
+renormalised over the executable moves: at each state the actions are tried in the order of the
+policy's logits and the first one that the arm can do (the executability oracle,
+:func:`~maniskill_recon.motion.feasibility.executable`) and that leads to a state not seen before
+is taken, at a few oracle calls a step instead of the hundreds a full mask costs.
 
 Every orientation the policy ranks is a candidate. The env's arm-aware mask
 (:mod:`maniskill_recon.envs.arm_mask`) considers two per destination (the module's own and its
@@ -96,5 +96,9 @@ def _arm_planner(policy: str, doc: str) -> None:
     register(name)(planner)
 
 
-for _policy, _doc in [("il", "the behaviour-cloned (IL) policy"), ("il_a3c", "the IL + A3C policy")]:
+for _policy, _doc in [
+    ("il", "the behaviour-cloned (IL) policy"),
+    ("il_a3c", "the IL + A3C policy"),
+    ("il_a3c_goal", "the IL + GAIL + A3C policy trained on random targets"),
+]:
     _arm_planner(_policy, _doc)

@@ -252,3 +252,18 @@ def test_quick_bench_trains_evaluates_and_reuses_its_runs(
     assert (full / "heldout.json").exists() and (
         runs / "bc_a3c-default16-s1-lr0" / "validation.json"
     ).exists()
+
+
+def test_the_beam_row_falls_back_on_the_shorter_greedy_plan() -> None:
+    """As the planner il_a3c_beam: a task counts as solved by the beam row when the beam or the greedy
+    roll-out solved it, with the shorter plan's moves; a task neither solved stays unsolved."""
+    beam = {"success": [True, False, True, False], "moves": [6, 0, 4, 0], "lb": [2] * 4}
+    greedy = {"success": [True, True, True, False], "moves": [8, 5, 3, 9], "lb": [2] * 4}
+    ok, moves = learning_stats.with_greedy_fallback(beam, greedy)
+    assert ok == [True, True, True, False] and moves == [6, 5, 3, 0]
+    result = {"unseen16-d4": {"beam": beam, "greedy": greedy}}
+    metrics = learning_stats.suite_metrics(result, ["unseen16-d4"], "beam")
+    assert metrics["success"] == 75.0 and metrics["moves_per_lb"] == (3 + 2.5 + 1.5) / 3
+    assert learning_stats.suite_metrics(result, ["unseen16-d4"], "greedy")["success"] == 75.0
+    beam_only = {"unseen16-d4": {"beam": beam, "greedy": {**greedy, "success": [False] * 4}}}
+    assert learning_stats.suite_metrics(beam_only, ["unseen16-d4"], "beam")["success"] == 50.0

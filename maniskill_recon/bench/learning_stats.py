@@ -52,7 +52,8 @@ I's rates. {full:,} env steps per RL/GAIL stage, {seeds} seeds. Held-out tasks, 
 with the legal-action mask (4N step limit): `scr16` scrambles of the default target (depths 2-16), \
 `unseen16` scrambles of unseen random 16-module targets (depths 2-8 and 10-16), `reshape16` random \
 16-module reshapes, `station16` the second structure, `random32` scrambles of 32-module targets (depths \
-4, 8, 16). `beam`: beam search over the paper's pipeline's policies ({beam_time} s per task). Cells: \
+4, 8, 16). `beam`: beam search over the paper's pipeline's policies ({beam_time} s per task), or the greedy \
+roll-out where it is shorter or the beam found no plan in time (as the planner `il_a3c_beam`). Cells: \
 mean over seeds ± half-width of the 95% t-interval (none with one seed); success in %; moves/LB over the \
 solved. `steps_to_90`: env steps until the evaluation on the training distribution first reached 90% \
 (seeds that reached it in brackets). Per-suite numbers: `per_suite` in learning.json. Runs from commit(s) \
@@ -90,13 +91,29 @@ def fmt(values: Sequence[float | None], digits: int = 1) -> str | None:
     return f"{m:.{digits}f}" if h is None else f"{m:.{digits}f} ± {h:.{digits}f}"
 
 
+def with_greedy_fallback(beam: dict[str, list], greedy: dict[str, list]) -> tuple[list[bool], list[int]]:
+    """Per task, the shorter of the beam's plan and the greedy roll-out's (either one where the other
+    found none), as the planner ``il_a3c_beam`` answers: success and moves."""
+    ok, moves = [], []
+    for b_ok, b_m, g_ok, g_m in zip(
+        beam["success"], beam["moves"], greedy["success"], greedy["moves"], strict=True
+    ):
+        found = [m for hit, m in ((b_ok, b_m), (g_ok, g_m)) if hit]
+        ok.append(bool(found))
+        moves.append(min(found) if found else 0)
+    return ok, moves
+
+
 def suite_metrics(result: dict[str, Any], suites: Sequence[str], kind: str) -> dict[str, float | None]:
     """Success %, moves/LB and steps of the solved, pooled over ``suites`` of one run's held-out result."""
     success, moves, lb = [], [], []
     for s in suites:
         r = result[s][kind]
-        success += r["success"]
-        moves += r["moves"]
+        ok, mv = r["success"], r["moves"]
+        if kind == "beam":
+            ok, mv = with_greedy_fallback(r, result[s]["greedy"])
+        success += ok
+        moves += mv
         lb += r["lb"]
     solved = [(m, b) for ok, m, b in zip(success, moves, lb, strict=True) if ok and b > 0]
     return {

@@ -38,6 +38,7 @@ from maniskill_recon.policies.handling_policy import (
     save_training_state,
 )
 from maniskill_recon.policies.rollout import seed_everything, set_torch_threads, write_json
+from maniskill_recon.sim.demos import MERGED_TRAJECTORY
 
 #: The full step of a ``pd_joint_delta_pos`` action of walker5 (rad; its controller config's bound).
 #: Read from the env in :func:`check_delta_scale`, so a change there is caught.
@@ -68,6 +69,8 @@ def find_trajectory(path: str | Path) -> Path:
     p = Path(path)
     if p.is_file():
         return p
+    if (p / MERGED_TRAJECTORY).is_file():  # a replay beside it adds trajectory.*.h5 files
+        return p / MERGED_TRAJECTORY
     found = sorted(p.glob("trajectory.*.h5")) if p.is_dir() else []
     if len(found) != 1:
         raise SystemExit(f"--demos {path}: expected one trajectory.*.h5 file, found {len(found)}")

@@ -6,9 +6,17 @@ format; actions in ``pd_joint_pos``, which ManiSkill's ``replay_trajectory`` con
 ``pd_joint_delta_pos``). Episodes are written in chunks of ``chunk`` seeds, each recorded into a
 temporary folder and renamed into place when complete, so an interrupted run resumes at the first
 missing chunk and a finished dataset is the same whatever the interruptions; at the end the
-chunks are merged into ``<out>/trajectory.<obs_mode>.pd_joint_pos.physx_cpu.h5`` (the merged file
-is rewritten from the chunks each time). Only successful episodes are kept (ManiSkill's datasets
-hold successes); the summary says how many were not.
+chunks are merged into ``<out>/trajectory.h5`` + ``.json`` (rewritten from the chunks each time;
+the modes are in the ``.json``). Only successful episodes are kept (ManiSkill's datasets hold
+successes); the summary says how many were not.
+
+The merged file's name is ManiSkill's own for source demonstrations because its
+``replay_trajectory`` writes into the input's folder, naming its output after the input
+(:func:`replay_output_path`): an input named ``trajectory.<obs>.<control>.<backend>.h5`` and
+replayed in the same modes (no control-mode conversion) is its own output. With one process the
+replay then fails (HDF5 cannot truncate the open input); with ``-n 2`` or more it overwrites the
+input (``.h5`` and ``.json``) with the merge of its workers' files. ``trajectory.h5`` has one
+dot-separated part, every replay output at least four: they cannot be equal.
 
 Cost per episode: the reset's oracle sampling (:class:`~maniskill_recon.sim.randomization.HandlingSampler`)
 and ManiSkill's per-step work. The recording adds little: the state after every step is read from
@@ -40,6 +48,25 @@ from maniskill_recon.sim.scene_gc import frozen_between_scenes
 
 CONTROL_MODE = "pd_joint_pos"
 DEMO_ENVS = ("SpacecraftHandling-v1", "SpacecraftWalkStep-v1")
+#: The merged dataset of a demo folder (see the module docstring for why this name).
+MERGED_TRAJECTORY = "trajectory.h5"
+
+
+def replay_output_path(
+    traj: str | os.PathLike[str],
+    obs_mode: str,
+    control_mode: str,
+    sim_backend: str = "physx_cpu",
+    proc: int | None = None,
+) -> Path:
+    """Where ManiSkill's ``replay_trajectory --save-traj`` (3.0.1, ``_main``) writes its replay of
+    ``traj`` in the given modes: the input's folder, the input's name up to its first dot, then
+    ``.<obs_mode>.<control_mode>.<sim_backend>``; with ``-n`` workers each writes ``.<proc>`` more,
+    and their merge goes to the name without it."""
+    path = Path(traj)
+    name = os.path.splitext(path.name)[0].split(".")[0]
+    parts = [name, obs_mode, control_mode, sim_backend] + ([] if proc is None else [str(proc)])
+    return path.with_name(".".join(parts) + ".h5")
 
 
 def _chunk_name(first_seed: int, count: int) -> str:
@@ -258,7 +285,7 @@ def generate_demos(
                 bar.update(n)
     elapsed, cpu = time.perf_counter() - t0, _cpu_seconds() - cpu0
     stats = [json.loads((out / f"{_chunk_name(*c)}.stats.json").read_text(encoding="utf-8")) for c in chunks]
-    merged = out / f"trajectory.{obs_mode}.{CONTROL_MODE}.physx_cpu.h5"
+    merged = out / MERGED_TRAJECTORY
     tmp_merged = merged.with_name(".merging." + merged.name)
     merge_trajectories(str(tmp_merged), [str(out / f"{_chunk_name(*c)}.h5") for c in chunks])
     os.replace(tmp_merged, merged)

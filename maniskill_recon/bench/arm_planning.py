@@ -41,7 +41,7 @@ from maniskill_recon.planners import plan
 SUITES = ("bundled", "scramble16", "unseen16", "reshape16", "small")
 #: Planners whose plans are meant for the arm: the search and the released policies restricted to
 #: executable moves (``recon bench arm --planners``; the lattice planners' plans mostly are not).
-PLANNERS = ("arm_aware", "arm_greedy", "il_arm", "il_a3c_arm", "il_a3c_goal_arm")
+PLANNERS = ("arm_aware", "arm_greedy", "il_arm", "il_a3c_arm", "il_a3c_goal_arm", "il_a3c_goal_arm_beam")
 
 
 def suite_tasks(suite: str, count: int, seed: int, bundled: Sequence[str]) -> list[Task]:

@@ -10,6 +10,7 @@ from maniskill_recon.planners import (  # noqa: F401  (registration)
     greedy,
     policy,
     policy_arm,
+    policy_arm_beam,
 )
 from maniskill_recon.planners.base import PLANNERS, PlanResult, plan
 

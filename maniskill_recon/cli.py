@@ -10,7 +10,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from maniskill_recon.arg_types import non_negative, positive
+from maniskill_recon.arg_types import non_negative, positive, positive_int
 from maniskill_recon.model.errors import ReconError
 
 EXIT_OK, EXIT_BAD_PLAN, EXIT_BAD_INPUT = 0, 1, 2
@@ -137,6 +137,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=positive,
         default=600.0,
         help="recon bench arm: wall seconds for executing one plan (the run stops there; default 600)",
+    )
+    sx.add_argument(
+        "--workers",
+        type=positive_int,
+        default=1,
+        help="recon bench arm: tasks planned and executed at once, each in its own process (default 1)",
     )
     sx.add_argument(
         "--buses",

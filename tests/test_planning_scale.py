@@ -82,6 +82,19 @@ def test_ray_runs_give_the_local_results(monkeypatch):
     assert strip(remote) == strip(local) and all(r["solved"] for r in local)
 
 
+def test_worker_processes_give_the_local_results_in_order():
+    suites = scale_suites([48], 2, seed=5)
+    jobs = [(s, t, ["constructive"], 10.0, 5) for s, ts in suites.items() for t in ts]
+    local = [r for recs in run_jobs(run_task, jobs) for r in recs]
+    pooled = [r for recs in run_jobs(run_task, jobs, workers=2) for r in recs]
+
+    def strip(rs):
+        return [{k: v for k, v in r.items() if k not in MEASURED} for r in rs]
+
+    assert len(jobs) == 4 and strip(pooled) == strip(local) and all(r["solved"] for r in local)
+    assert [r["task"] for r in pooled] == [r["task"] for r in local]
+
+
 def test_ray_address_without_ray_is_a_one_line_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
     with pytest.raises(ReconError, match="needs Ray"):

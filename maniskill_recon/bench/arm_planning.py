@@ -16,7 +16,8 @@ the bundled suite unless ``--bundled-walking kinematic``, planned only elsewhere
 impossible % (the search exhausted its move model), carries / LB (mean over solved), walking
 steps (mean), plan time median / p95, executed % (of the solved) and unexpected contact steps.
 A JSON per task is kept next to the tables (``arm_planning_tasks.json``), with the task and plan
-files of every solved task (``files``) for ``recon execute``.
+files of every solved task (``files``) for ``recon execute``. ``--workers N`` runs N tasks at once,
+each in its own process (the same rows; each task's plan time is then measured beside another task).
 """
 
 from __future__ import annotations
@@ -24,12 +25,14 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Sequence
+from itertools import islice
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from maniskill_recon.assets import bundled_task, default_task
+from maniskill_recon.bench.distributed import run_jobs
 from maniskill_recon.bench.provenance import provenance, write_tables
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.files import plan_to_dict, task_to_dict, write_json_atomic
@@ -178,26 +181,26 @@ def run_arm_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int
     planners = arm_planners(args.planners)
     per_task: dict[str, list[dict[str, Any]]] = {}
     table = []
+    jobs, groups = [], []  # one job per (suite, planner, task); the groups in table order
     for suite in suites:
         tasks = suite_tasks(suite, args.tasks_per_suite, args.seed, bundled)
         walking = args.bundled_walking if suite == "bundled" else "kinematic"
-        per_task[suite] = []
         for planner in planners:
+            groups.append((suite, planner, len(tasks)))
+            jobs += [(t, args.time_limit, walking, True, args.exec_time_limit, planner) for t in tasks]
+    done = run_jobs(run_task, jobs, workers=getattr(args, "workers", 1))
+    with tqdm(total=len(jobs), desc="arm planning") as bar:
+        for suite, planner, count in groups:
             rows = []
-            for task in tqdm(tasks, desc=f"{suite} {planner}"):
-                rows.append(
-                    run_task(
-                        task, args.time_limit, walking, exec_time_limit=args.exec_time_limit, planner=planner
-                    )
-                )
+            for row in islice(done, count):
+                rows.append(row)
+                bar.update(1)
                 tqdm.write(
-                    json.dumps(
-                        {k: v for k, v in rows[-1].items() if k not in ("reason", "files")}, default=str
-                    )
+                    json.dumps({k: v for k, v in row.items() if k not in ("reason", "files")}, default=str)
                 )
-            per_task[suite] += rows
+            per_task.setdefault(suite, []).extend(rows)
             table.append(summarise(suite, rows, planner))
-            print(table[-1], flush=True)
+            tqdm.write(str(table[-1]))
     bundled_walks = "simulated" if args.bundled_walking == "physical" else "planned only"
     notes = (
         f"{', '.join(planners)} per task under the time limit (the *_arm planners: the released policy, "

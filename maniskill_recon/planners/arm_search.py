@@ -80,8 +80,9 @@ LARGE_WEIGHT = 3.0
 #: expanded 9-17 states in 18 s and answered no bundled or benchmark task).
 SEARCH_SHARE = 0.5
 LARGE_SEARCH_SHARE = 0.05
-#: share of the budget each released policy gets first, for an incumbent plan
-POLICY_SHARE = 0.1
+#: share of the budget each released policy gets first, for an incumbent plan (a roll-out ends at 4N
+#: carries anyway; unseen16-d8-s0-2 took il_a3c_goal 19-23 s for the only plan anyone found)
+POLICY_SHARE = 0.25
 #: the released policies that give the incumbent, in this order: the one trained on random targets
 #: (unseen targets: 11 carries where ``il_a3c`` needs 48-62), then the one trained on default16's
 #: target (which solves the bundled tasks that the other loops on)

@@ -10,9 +10,9 @@ import numpy as np
 
 from maniskill_recon.motion.collision import box_box_gap, cube_gap
 from maniskill_recon.motion.handling import L, _paths, pose_matrix
+from maniskill_recon.motion.path_tests import _lines_part, _swing_part
 from maniskill_recon.motion.roll_paths import roll_paths
 from maniskill_recon.motion.surface_map import CANONICAL_BASE, face_frames
-from maniskill_recon.motion.sweeps import _lines_part, _swing_part
 
 _INV_BASE = np.linalg.inv(CANONICAL_BASE)
 

@@ -39,6 +39,7 @@ from maniskill_recon.model.files import plan_to_dict, task_to_dict, write_json_a
 from maniskill_recon.model.generators import random_task, random_types, scramble
 from maniskill_recon.model.task import Task
 from maniskill_recon.motion.feasibility import count_executable
+from maniskill_recon.motion.oracle import ORACLE
 from maniskill_recon.planners import plan
 
 SUITES = ("bundled", "scramble16", "unseen16", "reshape16", "small")
@@ -84,8 +85,10 @@ def run_task(
     exec_time_limit: float | None = None,
     planner: str = "arm_aware",
 ) -> dict[str, Any]:
-    """Plan one task with ``planner`` (one of :data:`PLANNERS`), replay it with base tracking,
-    execute it (stopped after ``exec_time_limit`` wall seconds)."""
+    """Plan one task with ``planner`` (one of :data:`PLANNERS`) from a cold oracle (as ``recon plan``
+    in a fresh process: no task's plan time profits from another's checks), replay it with base
+    tracking, execute it (stopped after ``exec_time_limit`` wall seconds)."""
+    ORACLE.clear()
     res = plan(task, planner, time_limit=time_limit)
     row: dict[str, Any] = dict(
         planner=planner,

@@ -19,11 +19,11 @@ check costs about what plan_handling costs and a warm one is a few set lookups. 
 situations are computed lazily too: one's branches only when its travel lower bound
 (:func:`_travel_bounds`) is not above the next candidate's travel, so a yes rarely needs them all.
 A via-posture detour keeps its straight path's retreat and dock lines and shares their tests
-(:mod:`.sweeps`); the detours of a path whose lines collide are never built (they collide too).
+(:mod:`.path_tests`); the detours of a path whose lines collide are never built (they collide too).
 A situation's paths (four rolls, every IK branch) come from one IK batch
 (:func:`~maniskill_recon.motion.roll_paths.roll_paths`, the same paths as plan_handling's
 ``_paths``); the tests of a retreat or dock line, and its dense resampling, are kept once for
-every path with that line (:func:`~maniskill_recon.motion.sweeps._lines_part`): the carries of
+every path with that line (:func:`~maniskill_recon.motion.path_tests._lines_part`): the carries of
 one module from one base share their retreat. The answers are plan_handling's on the same
 geometry: ``tests/test_oracle.py`` compares both on random (configuration, move, base) triples;
 frames differ by a lattice isometry, so distances agree to rounding (1e-15 m), far below any
@@ -45,9 +45,10 @@ from maniskill_recon.kinematics.constants import ARM_LENGTH_M
 from maniskill_recon.model import Configuration, Move
 from maniskill_recon.model.orientation import ROTATION_FACES
 from maniskill_recon.motion.handling import HandlingSetup, L, _inv, dense_line, detours, move_options
+from maniskill_recon.motion.path_tests import _lines_part, _PartTest, _PathTest, path_blocked_cells
 from maniskill_recon.motion.roll_paths import roll_paths
 from maniskill_recon.motion.surface_map import CANONICAL_BASE, _inverse, canonical_cells, face_frames
-from maniskill_recon.motion.sweeps import _codes, _lines_part, _PartTest, _PathTest, path_blocked_cells
+from maniskill_recon.motion.sweeps import _codes
 from maniskill_recon.motion.trajectory import HandlingPath
 
 _HALF = L / 2
@@ -190,6 +191,18 @@ class CarryOracle:
 
     def __len__(self) -> int:
         return len(self._situations)
+
+    def clear(self) -> None:
+        """Forget every memoised situation, bound and line test: the next checks are cold again, as in
+        a fresh process (what ``recon bench arm`` measures per task)."""
+        self._situations.clear()
+        self._bounds.clear()
+        self._shared.clear()
+
+    def situation_keys(self) -> dict[bytes, int]:
+        """The key of every relative situation computed so far, with its number of IK branches
+        (0: out of reach or no IK at the pick or the place), for reuse statistics."""
+        return {key: len(branches) for key, branches in self._situations.items()}
 
     def _candidates(
         self, config: Configuration, move: Move, base_face: tuple[int, int] | None

@@ -1,8 +1,7 @@
-"""Per-cell collision tests of a handling path, filled in on demand: the sweeps of the arm's
-chain and of the carried module (:class:`_Sweep`), a run of postures' tests (:class:`_PartTest`)
-and a path tier as its retreat/dock lines plus its swing (:class:`_PathTest`), the parts of
-:func:`~maniskill_recon.motion.handling._collides`'s model; used by the oracle
-(:mod:`.oracle`), which keys them on relative situations.
+"""Per-cell collision tests of one swept model along a handling path, filled in on demand: the
+sweeps of the arm's chain (:func:`chain_sweep`) and of the carried module (:func:`box_sweep`) as
+:class:`_Sweep`; :mod:`.path_tests` puts them together into the tests of a path, which the oracle
+(:mod:`.oracle`) keys on relative situations.
 
 Most (item, cell) pairs a cold check meets are decided without the exact distance: each sweep's
 ``screen`` calls a pair hit when the item reaches into the cube's inscribed ball (or a corner of
@@ -11,7 +10,10 @@ segment beyond the cube's circumscribed ball plus the margin; six of the fifteen
 the clearance apart); only the pairs in between get the exact test, the carried box's in one
 batch (:func:`~maniskill_recon.motion.collision.cube_gap`). Both shortcuts imply the exact test's
 answer, so the answers do not change (``tests/test_oracle_fast.py`` checks each screen against
-the exact test)."""
+the exact test). In the contact window a pose of the carried module is only tested against the
+cells it may penetrate deeper than the allowance (its bounding box shrunk by it), not the
+neighbours it slides along, which is every neighbour of the retreat and dock lines
+(``tests/test_oracle_sweep_shortcuts.py``)."""
 
 from __future__ import annotations
 
@@ -19,7 +21,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from maniskill_recon.kinematics import fk_batch
 from maniskill_recon.model.lattice import Cell
 from maniskill_recon.motion.collision import (
     box_box_distance,
@@ -28,13 +29,9 @@ from maniskill_recon.motion.collision import (
     cube_gap,
     segment_box_distance,
 )
-from maniskill_recon.motion.handling import DOCK_PENETRATION_M, DOCK_WINDOW_M, L, _links_clear_of
-from maniskill_recon.motion.self_collision import self_collides
+from maniskill_recon.motion.handling import DOCK_PENETRATION_M, L
 from maniskill_recon.motion.surface_map import (
-    CANONICAL_BASE,
     COLLISION_MARGIN_M,
-    PLANNING_CLEARANCE_M,
-    chain_collides,
     chain_segments,
 )
 
@@ -44,10 +41,13 @@ _HALF = L / 2
 _DEEP_IN = _HALF - 1e-6
 _DEEP_APART = L - DOCK_PENETRATION_M - 1e-6
 _DEEP_CORNER = _HALF - DOCK_PENETRATION_M - 1e-6
-#: The unit cube's corners (in half extents).
 #: A cube's circumradius plus a micrometre.
 _FAR = np.sqrt(3.0) * _HALF + 1e-6
+#: The unit cube's corners (in half extents).
 _CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+#: The cell-range pad of a box pose in the contact window (:func:`box_sweep`): the penetration
+#: that hits, less a nanometre (rounding of the range; a wider range only costs tests).
+_WINDOW_PAD = -DOCK_PENETRATION_M + 1e-9
 
 
 def _codes(cells: np.ndarray) -> np.ndarray:
@@ -161,10 +161,17 @@ class _Sweep:
         return {tuple(int(v) for v in c) for c in _decode(np.array(sorted(hit), dtype=np.int64))}
 
 
-def chain_sweep(P: np.ndarray, q: np.ndarray, margin: float = COLLISION_MARGIN_M) -> _Sweep:
+def chain_sweep(
+    P: np.ndarray,
+    q: np.ndarray,
+    margin: float = COLLISION_MARGIN_M,
+    segments: tuple[np.ndarray, np.ndarray] | None = None,
+) -> _Sweep:
     """The arm's checked segments at postures ``q`` (``(N, 5)``, rooted at ``P``) against each
-    cube: a hit closer than ``margin`` (:func:`~maniskill_recon.motion.chain_collides`, per cube)."""
-    a, b = chain_segments(np.atleast_2d(q))
+    cube: a hit closer than ``margin`` (:func:`~maniskill_recon.motion.chain_collides`, per cube).
+    ``segments``: :func:`~maniskill_recon.motion.surface_map.chain_segments` of ``q`` when the
+    caller has them."""
+    a, b = chain_segments(np.atleast_2d(q)) if segments is None else segments
     per = a.shape[-2]
     R, t = P[:3, :3], P[:3, 3]
     a, b = (a @ R.T + t).reshape(-1, 3), (b @ R.T + t).reshape(-1, 3)
@@ -194,7 +201,12 @@ def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
     (:func:`~maniskill_recon.motion.handling._carried_clear`, per cube)."""
     R, centre = M[:, :3, :3], M[:, :3, 3]
     ext = np.abs(R).sum(axis=2) * _HALF  # half extents of each pose's bounding box
-    lo, hi = cell_ranges(centre - ext, centre + ext, clearance, L)
+    # inside the window only a penetration deeper than DOCK_PENETRATION_M hits, and the exact gap
+    # is at least the separation along each world axis: such a cube overlaps the pose's bounding
+    # box shrunk by that depth. So a pose there meets only those cells (on the lines: none but
+    # the free cells it slides through), not the neighbours it slides along (a clearance apart)
+    pad = np.where(window, _WINDOW_PAD, clearance)[:, None]
+    lo, hi = cell_ranges(centre - ext, centre + ext, pad, L)
 
     def test(n: np.ndarray, cells: np.ndarray) -> np.ndarray:
         c = cells * L
@@ -208,8 +220,7 @@ def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
             hit[u[d < clearance]] = True
         return hit
 
-    corners = centre[:, None] + np.einsum("nij,kj->nki", R, _CORNERS * _HALF)  # (N, 8, 3)
-    absRs = np.abs(R)
+    lazy: dict[str, np.ndarray] = {}  # corners and |R|, once some pose meets a cell (most never do)
 
     def screen(n: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # hit: the cubes' inscribed balls overlap by more than the slack (along every axis their
@@ -217,6 +228,10 @@ def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
         # translation must move it out): they penetrate deeper than DOCK_PENETRATION_M. Clear:
         # the six face normals of the two cubes already separate them by the clearance (the
         # separating-axis gap of the exact test is the largest over these and nine more axes)
+        if not lazy:
+            lazy["corners"] = centre[:, None] + np.einsum("nij,kj->nki", R, _CORNERS * _HALF)  # (N, 8, 3)
+            lazy["absR"] = np.abs(R)
+        corners, absRs = lazy["corners"], lazy["absR"]
         c = cells * L
         d = c - centre[n]
         sure = (np.linalg.norm(d, axis=-1) < _DEEP_APART) | (
@@ -229,174 +244,3 @@ def box_sweep(M: np.ndarray, clearance: float, window: np.ndarray) -> _Sweep:
         return sure, gap6 < clearance + 1e-9
 
     return _Sweep(lo, hi, np.arange(len(M)), test, screen)
-
-
-class _PartTest:
-    """The tests of one run of postures ``q`` of a handling path rooted at ``P``: the chain's and
-    the carried module's sweeps (tested per cell on demand; the module may touch its neighbours
-    where ``window`` says, see :func:`~maniskill_recon.motion.handling.contact_window`) and the
-    intrinsic tests (the arm against itself and its load, and with ``approach`` the arm against
-    the module still in place at ``source``). Every test is per posture, so a path is free exactly
-    when each of its parts is: a detour shares its straight path's lines (:class:`_Branch`)."""
-
-    def __init__(
-        self,
-        q: np.ndarray,
-        in_foot: np.ndarray,
-        P: np.ndarray,
-        window: Callable[[np.ndarray], np.ndarray],
-        approach: np.ndarray | None = None,
-        source: np.ndarray | None = None,
-    ) -> None:
-        self.q, self.P, self.approach, self.source = q, P, approach, source
-        self.M_local = fk_batch(q) @ in_foot
-        self._W = P @ self.M_local
-        self.centres = self._W[:, :3, 3]
-        self._window = window
-        # built when first asked for: a part the chain's sweep blocks never needs the box's
-        self._sweeps: list[_Sweep] = []
-        self._intrinsic: bool | None = None
-
-    def _sweep(self, k: int) -> _Sweep:
-        """The chain's sweep (0) or the carried module's (1)."""
-        while len(self._sweeps) <= k:
-            if not self._sweeps:
-                self._sweeps.append(chain_sweep(self.P, self.q))
-            else:
-                self._sweeps.append(box_sweep(self._W, PLANNING_CLEARANCE_M, self._window(self.centres)))
-        return self._sweeps[k]
-
-    @property
-    def sweeps(self) -> tuple[_Sweep, _Sweep]:
-        """The chain's and the carried module's sweeps."""
-        return self._sweep(0), self._sweep(1)
-
-    def intrinsic(self) -> bool:
-        """Whether these postures are free of themselves, of the load and of the module in place."""
-        if self._intrinsic is None:
-            self._intrinsic = not (
-                (self.approach is not None and chain_collides(self.P, self.approach, self.source[None]).any())
-                or self_collides(self.q).any()
-                or not _links_clear_of(self.M_local, self.q, COLLISION_MARGIN_M)
-            )
-        return self._intrinsic
-
-    def blocked(self, occupied: frozenset[int]) -> bool:
-        """Whether a sweep hits one of the ``occupied`` cells (their :func:`_codes`)."""
-        return self._intrinsic is False or any(self._sweep(k).blocks(occupied) for k in (0, 1))
-
-
-class _Lines:
-    """A path's retreat and dock lines as two parts (:func:`_lines_part`), with the interface of
-    one: every test is per posture, so the lines are free exactly when both parts are."""
-
-    def __init__(self, retreat: _PartTest, dock: _PartTest) -> None:
-        self.parts = (retreat, dock)
-        self.centres = np.concatenate([retreat.centres, dock.centres])
-
-    @property
-    def sweeps(self) -> tuple[_Sweep, ...]:
-        """Both lines' sweeps."""
-        return self.parts[0].sweeps + self.parts[1].sweeps
-
-    def intrinsic(self) -> bool:
-        """Whether both lines are free of themselves, of the load and of the module in place."""
-        return all(part.intrinsic() for part in self.parts)
-
-    def blocked(self, occupied: frozenset[int]) -> bool:
-        """Whether a line collides among the ``occupied`` cells (or with itself, if known)."""
-        return any(part.blocked(occupied) for part in self.parts)
-
-
-def _lines_part(
-    retreat: np.ndarray,
-    dock: np.ndarray,
-    in_foot: np.ndarray,
-    P: np.ndarray,
-    source: np.ndarray | None,
-    shared: dict[bytes, _PartTest] | None = None,
-) -> _Lines:
-    """The retreat and dock lines (the module slides along its neighbours there: the contact
-    window covers them); the approach is the retreat line played backwards, with the module in
-    place at ``source``. With ``shared``, a line's part is kept there and reused by every path
-    with the same line, load and root (the carries of one module from one base share their
-    retreat, the carries into one cell their dock), its per-cell answers included."""
-
-    def part(q: np.ndarray, src: np.ndarray | None) -> _PartTest:
-        key = b"".join(a.tobytes() for a in (q, in_foot, P, *(() if src is None else (src,))))
-        got = None if shared is None else shared.get(key)
-        if got is None:
-            ones = lambda c: np.ones(len(c), dtype=bool)  # noqa: E731
-            got = _PartTest(q, in_foot, P, ones, None if src is None else q, src)
-            if shared is not None:
-                shared[key] = got
-        return got
-
-    return _Lines(part(retreat, source), part(dock, None))
-
-
-def _swing_part(
-    swing: np.ndarray, in_foot: np.ndarray, P: np.ndarray, lines: _Lines, n_retreat: int
-) -> _PartTest:
-    """The swing between the lines of ``lines`` (its first ``n_retreat`` postures are the
-    retreat): the contact window covers the swing near the lines' ends."""
-    ends = lines.centres[[n_retreat - 1, n_retreat]]
-
-    def window(c: np.ndarray) -> np.ndarray:
-        near = np.minimum(np.linalg.norm(c - ends[0], axis=-1), np.linalg.norm(c - ends[1], axis=-1))
-        return near < DOCK_WINDOW_M
-
-    return _PartTest(swing, in_foot, P, window)
-
-
-class _PathTest:
-    """One tier of a handling path rooted at ``P`` in
-    :func:`~maniskill_recon.motion.handling._collides`'s model, as its ``lines`` (a part that
-    other paths with the same lines may share; ``n_retreat`` of its postures are the retreat) and
-    its ``swing`` samples. The intrinsic tests run once, and only when no cell of a structure
-    blocks the path: most candidates fail on a cell, and the answer is the conjunction either way."""
-
-    def __init__(
-        self, lines: _Lines, n_retreat: int, swing: np.ndarray, in_foot: np.ndarray, P: np.ndarray
-    ) -> None:
-        self.lines = lines
-        self._swing_args = (swing, in_foot, P, lines, n_retreat)
-        self._swing: _PartTest | None = None
-
-    @property
-    def swing(self) -> _PartTest:
-        """The swing's part, built when first asked for (most paths fail on their lines)."""
-        if self._swing is None:
-            self._swing = _swing_part(*self._swing_args)
-        return self._swing
-
-    @property
-    def parts(self) -> tuple[_Lines, _PartTest]:
-        """The lines and the swing."""
-        return self.lines, self.swing
-
-    def intrinsic(self) -> bool:
-        """Whether the path is free of itself, of its load and (on the approach) of the module."""
-        return self.lines.intrinsic() and self.swing.intrinsic()
-
-    def free(self, occupied: frozenset[int]) -> bool:
-        """Whether the path is collision-free among the ``occupied`` cells (their :func:`_codes`)."""
-        if self.lines.blocked(occupied) or self.swing.blocked(occupied):
-            return False
-        return self.intrinsic()
-
-    def blocked_cells(self) -> set[Cell]:
-        """Every cell whose cube the path hits."""
-        return {c for part in self.parts for sw in part.sweeps for c in sw.blocked()}
-
-
-def path_blocked_cells(
-    qs: tuple[np.ndarray, np.ndarray, np.ndarray], in_foot: np.ndarray, P: np.ndarray = CANONICAL_BASE
-) -> frozenset[Cell] | None:
-    """Every cell whose cube the handling path ``qs`` collides with; ``None`` when it collides
-    whatever the structure (the arm with itself or with the module it carries)."""
-    retreat, swing, dock = qs
-    test = _PathTest(_lines_part(retreat, dock, in_foot, P, None), len(retreat), swing, in_foot, P)
-    if not test.intrinsic():
-        return None
-    return frozenset(test.blocked_cells())

@@ -43,7 +43,7 @@ from maniskill_recon.motion.handling import (
     dense_line,
 )
 from maniskill_recon.motion.joint_planner import Blocked, edge_free, rrt_connect
-from maniskill_recon.motion.self_collision import SELF_GAP_M, self_clearance, self_collides
+from maniskill_recon.motion.self_collision import BOUND_SLACK_M, SELF_GAP_M, self_clearance, self_collides
 from maniskill_recon.motion.surface_map import (
     COLLISION_MARGIN_M,
     FOOT_CLEARANCE_M,
@@ -321,19 +321,27 @@ class ArmModel:
         ends, and those too wherever foot_b is more than :data:`FOOT_END_WINDOW_M` from every
         place it stood on them (a swing must not sweep the plate through its own face's module;
         a step between two faces of one module leaves it near either face)."""
-        d = foot_b_clearance(self.root, qs, self.foot_cubes)
         if not self.ends:
-            return d
-        feet = (self.root @ fk_batch(np.atleast_2d(qs)))[:, :3, 3]
+            return foot_b_clearance(self.root, qs, self.foot_cubes)
+        qs = np.atleast_2d(qs)
+        feet = (self.root @ fk_batch(qs))[:, :3, 3]
         stood: dict[bytes, tuple[np.ndarray, list[np.ndarray]]] = {}
         for cube, foot in self.ends:
             stood.setdefault(cube.tobytes(), (cube, []))[1].append(foot)
-        for cube, places in stood.values():
-            away = np.all(
-                [np.linalg.norm(feet - foot, axis=1) > FOOT_END_WINDOW_M for foot in places], axis=0
-            )
-            if away.any():
-                d[away] = np.minimum(d[away], foot_b_clearance(self.root, qs[away], cube[None]))
+        cubes = np.array([cube for cube, _ in stood.values()])
+        away = np.array(
+            [
+                np.all([np.linalg.norm(feet - foot, axis=1) > FOOT_END_WINDOW_M for foot in places], axis=0)
+                for _, places in stood.values()
+            ]
+        )  # (cubes stood on, N): whether each of them is checked at each posture
+        # one batch per set of checked cubes (the distance to a set is the least of its cubes')
+        code = (1 << np.arange(len(cubes))) @ away  # the set's bits
+        d = np.empty(len(qs))
+        for k in np.unique(code):
+            rows = np.nonzero(code == k)[0]
+            checked = np.vstack([self.foot_cubes, cubes[away[:, rows[0]]]])
+            d[rows] = foot_b_clearance(self.root, qs[rows], checked)
         return d
 
     def clearance(self, qs: np.ndarray) -> np.ndarray:
@@ -353,7 +361,13 @@ class ArmModel:
         and the foot and self tests run only on postures still clear (>= 0) of the structure."""
         d = chain_clearance(self.root, qs, self.cubes, exact_m=COLLISION_MARGIN_M + SWING_CLEARANCE_M)
         d = d - COLLISION_MARGIN_M
-        tests = (lambda x: self.foot_clearance(x) - FOOT_B_MARGIN_M, lambda x: self_clearance(x) - SELF_GAP_M)
+        # exact a hair beyond the largest threshold: elsewhere at least that, so that the
+        # subtraction's rounding cannot bring a bound below the threshold
+        self_exact = SELF_GAP_M + SWING_CLEARANCE_M + BOUND_SLACK_M
+        tests = (
+            lambda x: self.foot_clearance(x) - FOOT_B_MARGIN_M,
+            lambda x: self_clearance(x, exact_m=self_exact) - SELF_GAP_M,
+        )
         for test in tests:
             clear = np.nonzero(d >= 0.0)[0]
             if len(clear):
@@ -368,12 +382,17 @@ class ArmModel:
         """RRT-Connect's test: does any posture come within ``clearance`` of a collision (the
         structure tests first, the self test only when they pass: most rejected edges hit it)."""
 
+        reach = COLLISION_MARGIN_M + clearance
+        # chain_clearance exact a hair beyond the threshold: the pairs it leaves out are provably
+        # farther (with room for rounding), the rest give the exact distance
+        exact = reach + BOUND_SLACK_M
+
         def blocked(qs: np.ndarray) -> bool:
-            if bool((chain_clearance(self.root, qs, self.cubes) < COLLISION_MARGIN_M + clearance).any()):
+            if bool((chain_clearance(self.root, qs, self.cubes, exact_m=exact) < reach).any()):
                 return True
             if bool((self.foot_clearance(qs) < FOOT_B_MARGIN_M + clearance).any()):
                 return True
-            return bool((self_clearance(qs) < SELF_GAP_M + clearance).any())
+            return bool(self_collides(qs, SELF_GAP_M + clearance).any())
 
         return blocked
 

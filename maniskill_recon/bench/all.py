@@ -58,10 +58,10 @@ STEPS: tuple[Step, ...] = (
     Step(
         "arm_planning",
         ("arm_planning",),
-        ("bench", "arm", "--suites", "bundled,unseen16,small", "--exec-tasks",
+        ("bench", "arm", "--suites", "bundled,scramble16,unseen16,reshape16,small", "--exec-tasks",
          "example-L4,line6,tee8,default16,station16", "--bundled-walking", "kinematic",
-         "--tasks-per-suite", "2", "--planners", "arm_aware,il_a3c_arm", "--time-limit", "120",
-         "--exec-time-limit", "600"),
+         "--tasks-per-suite", "6", "--planners", "arm_aware,il_a3c_goal_arm", "--time-limit", "120",
+         "--exec-time-limit", "600", "--workers", "2"),
         ("bench", "arm", "--suites", "bundled", "--exec-tasks", "example-L4", "--bundled-walking",
          "kinematic", "--tasks-per-suite", "1", "--time-limit", "30", "--exec-time-limit", "60"),
     ),

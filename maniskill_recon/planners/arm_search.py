@@ -59,10 +59,12 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.orientation import NUM_ORIENTATIONS, ROTATION_MATRICES
 from maniskill_recon.model.task import Plan, Task
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.surface_map import SurfaceMap
+from maniskill_recon.planners import policy, policy_arm
 from maniskill_recon.planners.arm_aware import arm_greedy
 from maniskill_recon.planners.base import Deadline, PlanResult, register
 from maniskill_recon.planners.problem import SearchProblem, State, Step
@@ -362,17 +364,13 @@ def _incumbent(task: Task, time_limit: float) -> tuple[Plan, str] | None:
     """The shortest plan over executable moves of the :data:`INCUMBENT_POLICIES` (``time_limit`` each)
     and the policy that found it; None when none did (a policy whose checkpoint is not there is
     skipped: the search does not need it). An optimal one (LB carries) ends the list early."""
-    from maniskill_recon.model.errors import ReconError
-    from maniskill_recon.planners.policy import load_policy
-    from maniskill_recon.planners.policy_arm import policy_arm_greedy
-
     best: tuple[Plan, str] | None = None
     for name in INCUMBENT_POLICIES:
         try:
-            model = load_policy(name)
+            model = policy.load_policy(name)
         except ReconError:
             continue
-        plan = policy_arm_greedy(task, model, f"{name}_arm", time_limit).plan
+        plan = policy_arm.policy_arm_greedy(task, model, f"{name}_arm", time_limit).plan
         if plan is not None and (best is None or len(plan.moves) < len(best[0].moves)):
             best = (plan, name)
             if len(plan.moves) == task.lower_bound():

@@ -12,7 +12,8 @@ from maniskill_recon.model.checker import check_plan
 from maniskill_recon.model.task import Target, TargetEntry, Task
 from maniskill_recon.motion.feasibility import count_executable, executable
 from maniskill_recon.motion.surface_map import SurfaceMap
-from maniskill_recon.planners.arm_search import ArmSearch, arm_aware, relay_orientations
+from maniskill_recon.planners.arm_plan import arm_aware
+from maniskill_recon.planners.arm_search import ArmSearch, relay_orientations
 
 
 def _task(mods, entries, name: str) -> Task:
@@ -78,10 +79,10 @@ def test_impossible_small_task_is_proven_impossible(monkeypatch):
     detours it can (3 carries)."""
     import maniskill_recon.motion.feasibility as feasibility
     from maniskill_recon.motion.oracle import CarryOracle
-    from maniskill_recon.planners import arm_search
+    from maniskill_recon.planners import arm_plan
 
     monkeypatch.setattr(feasibility, "ORACLE", CarryOracle(detour=False))
-    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: None)
+    monkeypatch.setattr(arm_plan, "_incumbent", lambda task, limit: None)
     res = arm_aware(TURN2, time_limit=60)
     assert res.plan is None and res.info["exhausted"]
     assert res.info["reason"].startswith(
@@ -176,10 +177,10 @@ def test_cli_says_impossible_apart_from_time_out(monkeypatch, tmp_path, capsys):
 
     path = tmp_path / "turn2.task.json"
     write_json_atomic(path, task_to_dict(TURN2))
-    from maniskill_recon.planners import arm_search
+    from maniskill_recon.planners import arm_plan
 
     monkeypatch.setattr(feasibility, "ORACLE", CarryOracle(detour=False))
-    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: None)
+    monkeypatch.setattr(arm_plan, "_incumbent", lambda task, limit: None)
     assert main(["plan", str(path), "--planner", "arm_aware", "--time-limit", "60"]) == 1
     assert (
         "no executable plan exists in the search's move model (search exhausted," in capsys.readouterr().err
@@ -187,3 +188,37 @@ def test_cli_says_impossible_apart_from_time_out(monkeypatch, tmp_path, capsys):
     assert main(["plan", str(path), "--planner", "arm_aware", "--time-limit", "0.001"]) == 1
     err = capsys.readouterr().err
     assert "time limit" in err and "exhausted" not in err
+
+
+def test_bound_prunes_to_fewer_carries_and_proves_when_exhausted():
+    """Branch and bound: with a bound of the optimum's carries the exact A* finds nothing and
+    exhausts (no plan of the move model has fewer carries); one above it, it finds the optimum."""
+    best = ArmSearch(SWAP3).run(_deadline(60))[0]
+    assert best is not None
+    n = best.carries
+    none, info = ArmSearch(SWAP3).run(_deadline(60), bound=n)
+    assert none is None and info["exhausted"]
+    again, _ = ArmSearch(SWAP3).run(_deadline(60), bound=n + 1)
+    assert again is not None and again.carries == n
+    # the positive control of the pruning: a bound at LB stops the search before any check
+    tight = ArmSearch(SWAP3)
+    assert tight.run(_deadline(60), bound=SWAP3.lower_bound())[1]["exhausted"] and tight.checks == 0
+
+
+def test_small_tasks_quick_plan_is_proven_optimal_by_the_exact_search(monkeypatch):
+    """Up to six modules the weighted search answers first; the exact A* then searches below its
+    carries, and when it exhausts there the quick plan is optimal."""
+    from maniskill_recon.planners import arm_plan
+
+    monkeypatch.setattr(arm_plan, "_incumbent", lambda task, limit: None)
+    res = arm_aware(SWAP3, time_limit=60)
+    assert res.plan is not None and res.optimal and check_plan(SWAP3, res.plan).ok
+    assert res.info["method"] == "astar" and res.info["quick_expanded"] > 0
+    assert res.lower_bound == len(res.plan.moves)
+    assert _replay(SWAP3, res.plan.moves) == res.info["walking_steps"]
+
+
+def _deadline(s: float):
+    from maniskill_recon.planners.base import Deadline
+
+    return Deadline(s)

@@ -7,7 +7,7 @@ import pytest
 
 from maniskill_recon.assets import bundled_task
 from maniskill_recon.model.task import Plan
-from maniskill_recon.planners import arm_search
+from maniskill_recon.planners import arm_plan, arm_search
 from maniskill_recon.planners import plan as plan_with
 from maniskill_recon.planners.base import Deadline, PlanResult
 from maniskill_recon.planners.relay import RelayChecker, _goals, carry_to
@@ -39,15 +39,15 @@ def test_above_six_modules_the_greedy_repair_answers_first(monkeypatch: pytest.M
         runs.append(time_limit)
         return PlanResult("arm_greedy", plan, 0, False, 0.0, 1, {"carries": 3})
 
-    def no_search(self, deadline):  # noqa: ANN001, ANN202
+    def no_search(self, deadline, bound=None):  # noqa: ANN001, ANN202
         raise AssertionError("the A* ran although the greedy repair found a plan")
 
-    monkeypatch.setattr(arm_search, "arm_greedy", fake_greedy)
+    monkeypatch.setattr(arm_plan, "arm_greedy", fake_greedy)
     monkeypatch.setattr(arm_search.ArmSearch, "run", no_search)
-    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: None)
-    res = arm_search.arm_aware(task, time_limit=100.0)
+    monkeypatch.setattr(arm_plan, "_incumbent", lambda task, limit: None)
+    res = arm_plan.arm_aware(task, time_limit=100.0)
     assert res.plan is plan and res.info["method"] == "greedy"
-    assert runs == [pytest.approx(100.0 * (1 - arm_search.LARGE_SEARCH_SHARE), abs=0.5)]
+    assert runs == [pytest.approx(100.0 * (1 - arm_plan.LARGE_SEARCH_SHARE), abs=0.5)]
 
 
 def test_above_six_modules_the_search_gets_the_rest_when_the_greedy_fails(monkeypatch: pytest.MonkeyPatch):
@@ -57,14 +57,14 @@ def test_above_six_modules_the_search_gets_the_rest_when_the_greedy_fails(monkey
     def fake_greedy(task, time_limit=None, seed=0):  # noqa: ANN001, ANN202
         return PlanResult("arm_greedy", None, 0, False, 0.0, 1, {"stopped": "no executable candidate move"})
 
-    def search(self, deadline):  # noqa: ANN001, ANN202
+    def search(self, deadline, bound=None):  # noqa: ANN001, ANN202
         left.append(deadline.remaining())
         return None, dict(exhausted=True, expanded=4, states=3)
 
-    monkeypatch.setattr(arm_search, "arm_greedy", fake_greedy)
+    monkeypatch.setattr(arm_plan, "arm_greedy", fake_greedy)
     monkeypatch.setattr(arm_search.ArmSearch, "run", search)
-    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: None)
-    res = arm_search.arm_aware(task, time_limit=100.0)
+    monkeypatch.setattr(arm_plan, "_incumbent", lambda task, limit: None)
+    res = arm_plan.arm_aware(task, time_limit=100.0)
     assert res.plan is None and res.info["exhausted"] and "search exhausted" in res.info["reason"]
     assert left and left[0] > 90.0  # the greedy took no time here: the A* gets the whole rest
 
@@ -79,13 +79,13 @@ def test_the_incumbent_answers_only_with_fewer_carries(monkeypatch: pytest.Monke
     def searched(plan, **info):  # noqa: ANN001, ANN202
         return lambda *a: PlanResult("arm_aware", plan, lb, False, 1.0, 7, {"method": "greedy", **info})
 
-    monkeypatch.setattr(arm_search, "_incumbent", lambda task, limit: (policy_plan, "il_a3c"))
-    monkeypatch.setattr(arm_search, "_search", searched(search_plan))
-    res = arm_search.arm_aware(task, time_limit=10.0)
+    monkeypatch.setattr(arm_plan, "_incumbent", lambda task, limit: (policy_plan, "il_a3c"))
+    monkeypatch.setattr(arm_plan, "_search", searched(search_plan))
+    res = arm_plan.arm_aware(task, time_limit=10.0)
     assert res.plan is search_plan and res.info["method"] == "greedy" and res.info["incumbent"] == lb + 2
     assert res.info["incumbent_policy"] == "il_a3c"
-    monkeypatch.setattr(arm_search, "_search", searched(None, reason="no plan found", exhausted=True))
-    res = arm_search.arm_aware(task, time_limit=10.0)
+    monkeypatch.setattr(arm_plan, "_search", searched(None, reason="no plan found", exhausted=True))
+    res = arm_plan.arm_aware(task, time_limit=10.0)
     assert res.plan is policy_plan and res.info["method"] == "policy" and res.info["search_exhausted"]
     assert "reason" not in res.info and not res.optimal
 
@@ -115,14 +115,14 @@ def test_the_incumbent_is_the_shortest_policy_plan_and_an_optimal_one_stops_the_
 
     monkeypatch.setattr(policy, "load_policy", fake_load)
     monkeypatch.setattr(policy_arm, "policy_arm_greedy", fake_greedy)
-    monkeypatch.setattr(arm_search, "INCUMBENT_POLICIES", ("goal", "own"))
+    monkeypatch.setattr(arm_plan, "INCUMBENT_POLICIES", ("goal", "own"))
     lengths.update(goal=lb + 3, own=lb + 1)
-    plan, by = arm_search._incumbent(task, 1.0)
+    plan, by = arm_plan._incumbent(task, 1.0)
     assert (len(plan.moves), by, asked) == (lb + 1, "own", ["goal", "own"])
     asked.clear()
     lengths.update(goal=lb, own=lb + 1)
-    plan, by = arm_search._incumbent(task, 1.0)
+    plan, by = arm_plan._incumbent(task, 1.0)
     assert (len(plan.moves), by, asked) == (lb, "goal", ["goal"])  # optimal: "own" is never asked
     asked.clear()
     lengths.update(goal=None, own=-1)  # no checkpoint, and no plan
-    assert arm_search._incumbent(task, 1.0) is None and asked == ["own"]
+    assert arm_plan._incumbent(task, 1.0) is None and asked == ["own"]

@@ -178,7 +178,8 @@ def test_planning_never_imports_the_simulator() -> None:
     code = (
         "import sys, maniskill_recon, maniskill_recon.planners, maniskill_recon.motion.feasibility, "
         "maniskill_recon.motion.walking, maniskill_recon.motion.handling, maniskill_recon.motion.oracle, "
-        "maniskill_recon.planners.arm_search, maniskill_recon.envs, maniskill_recon.envs.arm_mask\n"
+        "maniskill_recon.planners.arm_search, maniskill_recon.planners.arm_plan, maniskill_recon.envs, "
+        "maniskill_recon.envs.arm_mask\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('sapien', 'mani_skill') "
         "or m.startswith('maniskill_recon.sim'))\n"
         "print(','.join(bad))"

@@ -103,6 +103,9 @@ def run_task(
         walking_steps=res.info.get("walking_steps"),
         plan_s=res.wall_s,
         reason=res.info.get("reason"),
+        # arm_aware's first answer (the released policies') and who gave it
+        incumbent=res.info.get("incumbent"),
+        incumbent_policy=res.info.get("incumbent_policy"),
     )
     if res.plan is None:
         return row

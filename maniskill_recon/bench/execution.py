@@ -31,7 +31,7 @@ from maniskill_recon.model.checker import check_plan
 from maniskill_recon.model.files import plan_to_dict
 from maniskill_recon.model.task import Plan, Task
 from maniskill_recon.motion.feasibility import count_executable
-from maniskill_recon.planners import arm_search as _arm_search  # noqa: F401  (registers "arm_aware")
+from maniskill_recon.planners import arm_plan as _arm_plan  # noqa: F401  (registers "arm_aware")
 from maniskill_recon.planners import plan
 
 PLANNERS = ("best", "arm_aware")

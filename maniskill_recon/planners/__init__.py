@@ -2,6 +2,7 @@
 
 from maniskill_recon.planners import (  # noqa: F401  (registration)
     arm_aware,
+    arm_plan,
     arm_search,
     astar,
     beam,

@@ -1,4 +1,4 @@
-"""``arm_aware``: A* over (configuration, where the arm stands) with executability checked lazily.
+"""The search of ``arm_aware``: A* over (configuration, where the arm stands), executability checked lazily.
 
 A plan is *executable* when walker5 can do every move in one carry from a base face it can walk to
 from where the previous carry left it (:func:`~maniskill_recon.motion.feasibility.executable`,
@@ -32,20 +32,7 @@ way). When the queue runs empty the search has **exhausted** the move model: no 
 exists in it (``info["exhausted"]``), which is a different answer from a time-out
 (``info["stopped"] == "time limit"``) or the state limit.
 
-The search commits to the order in which it satisfies entries and backs out of a dead end only
-through the queue, which at 6 and more modules is slow (a last module that cannot be docked once
-its neighbours are in place costs thousands of relay checks); so when it neither finds a plan nor
-exhausts the model within half the budget (5% above 6 modules), the greedy repair of a lattice plan
-(:mod:`.arm_aware`, ``arm_greedy``) gets the rest of the budget.
-
-Before either, each released sequence policy of :data:`INCUMBENT_POLICIES` gets :data:`POLICY_SHARE`
-of the budget, greedy over the moves the arm can carry out (``il_a3c_goal_arm``, ``il_a3c_arm``,
-:mod:`.policy_arm`): the shortest of their plans is the incumbent, and the answer is the one with
-fewer carries (the search's on a tie: it counts its walks and may prove optimality). The policies are
-not restricted to the search's move model (any orientation they rank), so an exhausted search with
-an incumbent is not a proof that no plan exists; the answer is then the incumbent.
-``info["incumbent"]`` has its carries (None when no policy found a plan) and
-``info["incumbent_policy"]`` the policy that found it.
+The planner ``arm_aware`` (:mod:`.arm_plan`) runs this search among others, within one budget.
 """
 
 from __future__ import annotations
@@ -59,36 +46,19 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.orientation import NUM_ORIENTATIONS, ROTATION_MATRICES
-from maniskill_recon.model.task import Plan, Task
+from maniskill_recon.model.task import Task
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.surface_map import SurfaceMap
-from maniskill_recon.planners import policy, policy_arm
-from maniskill_recon.planners.arm_aware import arm_greedy
-from maniskill_recon.planners.base import Deadline, PlanResult, register
+from maniskill_recon.planners.base import Deadline
 from maniskill_recon.planners.problem import SearchProblem, State, Step
 
-DEFAULT_TIME_LIMIT_S = 120.0
 #: Weight of one walking step against one carry in the cost (carries first).
 WALK_WEIGHT = 1e-3
 #: Up to this many modules the search is exact A* (weight 1): optimal in carries, or exhausted.
 EXACT_MODULES = 6
 #: The heuristic's weight above that (bounded-suboptimal: at most this many times the optimum).
 LARGE_WEIGHT = 3.0
-#: Share of the budget the A* gets before the greedy repair takes over (see :func:`arm_aware`):
-#: half up to :data:`EXACT_MODULES` modules (where it may prove optimality or impossibility), a
-#: short first try above: the greedy repair finds long plans faster there (at 16 modules the A*
-#: expanded 9-17 states in 18 s and answered no bundled or benchmark task).
-SEARCH_SHARE = 0.5
-LARGE_SEARCH_SHARE = 0.05
-#: share of the budget each released policy gets first, for an incumbent plan (a roll-out ends at 4N
-#: carries anyway; unseen16-d8-s0-2 took il_a3c_goal 19-23 s for the only plan anyone found)
-POLICY_SHARE = 0.25
-#: the released policies that give the incumbent, in this order: the one trained on random targets
-#: (unseen targets: 11 carries where ``il_a3c`` needs 48-62), then the one trained on default16's
-#: target (which solves the bundled tasks that the other loops on)
-INCUMBENT_POLICIES = ("il_a3c_goal", "il_a3c")
 
 
 def _angle(a: int, b: int) -> float:
@@ -245,8 +215,17 @@ class ArmSearch:
     def _push(self, f: float, depth: int, score: float, item: Any, heap: list) -> None:
         heapq.heappush(heap, _Entry(f, -depth, score, next(self.tie), item))
 
-    def run(self, deadline: Deadline) -> tuple[_Node | None, dict[str, Any]]:
+    def run(self, deadline: Deadline, bound: int | None = None) -> tuple[_Node | None, dict[str, Any]]:
+        """Search until a goal, the queue runs empty (``exhausted``), ``deadline`` or the state limit.
+
+        ``bound``: the carries of a plan already known (branch and bound): only plans with fewer carries
+        are searched for, a state whose carries + LB reach it is not queued (LB is admissible), and
+        an exhausted queue then proves that no plan of the move model has fewer carries."""
         p = self.problem
+
+        def pruned(carries: int, lb: int) -> bool:
+            return bound is not None and carries + lb >= bound
+
         root = _Node(p.initial, 0.0, 0, None)
         heap: list[_Entry] = []
         self._push(self.weight * self.h(root.state), 0, 0.0, root, heap)
@@ -286,9 +265,12 @@ class ArmSearch:
                         if self.weight == 1.0
                         else self.h(self.problem.apply(node.state, step))
                     )
+                    if pruned(node.carries + 1, node.state.unsatisfied + delta):
+                        continue
                     f = node.g + 1 + self.weight * h
                     self._push(f, node.carries + 1, self._score(node, step), (node, step), heap)
-            if self.weight == 1.0 and node.phase < 2:
+            later = node.carries + 1, node.state.unsatisfied + node.phase  # the next phase's least
+            if self.weight == 1.0 and node.phase < 2 and not pruned(*later):
                 nxt = _Node(node.state, node.g, node.carries, node.base, node.parent, node.step, node.details)
                 nxt.smap, nxt.phase = node.smap, node.phase + 1
                 self._push(node.g + node.state.unsatisfied + node.phase + 1, node.carries, 0.0, nxt, heap)
@@ -320,111 +302,3 @@ def _path(node: _Node) -> list[_Node]:
         out.append(node)
         node = node.parent
     return out[::-1]
-
-
-@register("arm_aware")
-def arm_aware(
-    task: Task,
-    time_limit: float | None = None,
-    seed: int = 0,
-    weight: float | None = None,
-    max_states: int | None = None,
-) -> PlanResult:
-    """The released policies' incumbent (:data:`POLICY_SHARE` of the budget each), then the A* (default
-    budget 120 s); when it neither finds a plan nor exhausts the move model
-    within :data:`SEARCH_SHARE` of the budget, the greedy repair (``arm_greedy``) gets the rest.
-    Above :data:`EXACT_MODULES` modules the greedy repair goes first, with all but
-    :data:`LARGE_SEARCH_SHARE` of the budget, and the A* gets what it leaves when it finds no
-    plan: the same answers as the A* first (it answered no task of that size within its share),
-    without waiting for it. ``info["method"]`` says which answered."""
-    deadline = Deadline(DEFAULT_TIME_LIMIT_S if time_limit is None else time_limit)
-    budget = deadline.remaining() or 0.0
-    lb = task.lower_bound()
-    found = _incumbent(task, POLICY_SHARE * budget)
-    incumbent, by = (None, None) if found is None else found
-    if incumbent is not None and len(incumbent.moves) == lb:  # optimal: nothing to search for
-        info = {"method": "policy", "carries": lb, "walking_steps": None, "incumbent": lb}
-        info["incumbent_policy"] = by
-        return PlanResult("arm_aware", incumbent, lb, True, deadline.elapsed(), 0, info)
-    res = _search(task, deadline, deadline.remaining() or 0.0, seed, weight, max_states)
-    res.info["incumbent"] = None if incumbent is None else len(incumbent.moves)
-    res.info["incumbent_policy"] = by
-    if incumbent is None or (res.plan is not None and len(res.plan.moves) <= len(incumbent.moves)):
-        return res
-    info = {**res.info, "method": "policy", "carries": len(incumbent.moves), "walking_steps": None}
-    for key in ("reason", "exhausted", "partial_plan", "partial_moves", "unsatisfied", "stopped"):
-        info.pop(key, None)
-    if res.info.get("exhausted"):
-        info["search_exhausted"] = True  # in its move model; the policy's plan lies outside it
-    n = len(incumbent.moves)
-    return PlanResult("arm_aware", incumbent, lb, n == lb, deadline.elapsed(), res.expanded, info)
-
-
-def _incumbent(task: Task, time_limit: float) -> tuple[Plan, str] | None:
-    """The shortest plan over executable moves of the :data:`INCUMBENT_POLICIES` (``time_limit`` each)
-    and the policy that found it; None when none did (a policy whose checkpoint is not there is
-    skipped: the search does not need it). An optimal one (LB carries) ends the list early."""
-    best: tuple[Plan, str] | None = None
-    for name in INCUMBENT_POLICIES:
-        try:
-            model = policy.load_policy(name)
-        except ReconError:
-            continue
-        plan = policy_arm.policy_arm_greedy(task, model, f"{name}_arm", time_limit).plan
-        if plan is not None and (best is None or len(plan.moves) < len(best[0].moves)):
-            best = (plan, name)
-            if len(plan.moves) == task.lower_bound():
-                break
-    return best
-
-
-def _search(
-    task: Task, deadline: Deadline, budget: float, seed: int, weight: float | None, max_states: int | None
-) -> PlanResult:
-    """The A* and the greedy repair, as :func:`arm_aware` describes, within ``deadline``."""
-    search = ArmSearch(task, weight, max_states)
-    lb = task.lower_bound()
-    greedy = None
-    if len(task.initial) > EXACT_MODULES:
-        greedy = arm_greedy(task, time_limit=(1.0 - LARGE_SEARCH_SHARE) * budget, seed=seed)
-        if greedy.plan is not None:
-            return _greedy_result(task, greedy, {}, lb, deadline)
-        goal, info = search.run(deadline)
-    else:
-        goal, info = search.run(Deadline(SEARCH_SHARE * budget))
-    info.update(
-        weight=search.weight, feasibility_checks=search.checks, refused=search.refused, method="astar"
-    )
-    if goal is None:
-        if info.get("exhausted"):
-            info["reason"] = (
-                f"no executable plan exists in the search's move model (search exhausted, "
-                f"{info['states']} states)"
-            )
-            return PlanResult("arm_aware", None, lb, False, deadline.elapsed(), info["expanded"], info)
-        if greedy is None:
-            greedy = arm_greedy(task, time_limit=deadline.remaining(), seed=seed)
-        return _greedy_result(task, greedy, info, lb, deadline)
-    nodes = _path(goal)
-    plan = search.problem.to_plan([n.step for n in nodes])
-    walks = [n.details["walk_steps"] for n in nodes]
-    info.update(carries=len(nodes), walking_steps=sum(walks), walk_per_move=walks, unsatisfied=0)
-    optimal = search.weight == 1.0 or len(nodes) == lb
-    lower = len(nodes) if search.weight == 1.0 else lb
-    return PlanResult(
-        "arm_aware", Plan(task.name, plan.moves), lower, optimal, deadline.elapsed(), info["expanded"], info
-    )
-
-
-def _greedy_result(
-    task: Task, greedy: PlanResult, searched: dict[str, Any], lb: int, deadline: Deadline
-) -> PlanResult:
-    """``arm_aware``'s answer from the greedy repair's, with the A*'s counts (``searched``)."""
-    astar = {f"astar_{k}": v for k, v in searched.items() if k in ("stopped", "states", "expanded")}
-    info = {**greedy.info, **astar, "method": "greedy"}
-    if greedy.plan is None:
-        how = "A* and greedy" if searched else "greedy"
-        info["reason"] = f"no plan found: {info.get('stopped', 'time limit')} ({how})"
-        return PlanResult("arm_aware", None, lb, False, deadline.elapsed(), greedy.expanded, info)
-    n = len(greedy.plan.moves)
-    return PlanResult("arm_aware", greedy.plan, lb, n == lb, deadline.elapsed(), greedy.expanded, info)

@@ -30,6 +30,8 @@ from maniskill_recon.motion.walking import ArmState, Run, Swing, WalkError
 from maniskill_recon.render.recorder import Recorder
 from maniskill_recon.sim.bus import BusTracker
 from maniskill_recon.sim.fast_reads import MatrixMemo, pose_of, raw_pose_of
+from maniskill_recon.sim.fine_align import align as fine_align
+from maniskill_recon.sim.fine_align import estimated_pose, latched_in_foot
 from maniskill_recon.sim.handling_env import SpacecraftHandlingEnv
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
 
@@ -59,7 +61,8 @@ def track(
 ) -> dict[str, Any]:
     """Send ``targets`` (``pd_joint_pos_vel`` rows) until they end (or, ``until_success``, the
     episode terminates); measure joint tracking, foot_b's deviation from its planned path (the
-    forward kinematics of the targets), every contact by class and foot_b's path length.
+    forward kinematics of the targets), every contact by class and foot_b's path length; on a
+    handling env whose latch closes during them, ``latch_q``: the measured joints at that step.
     ``recorder`` (optional) is told of every step (it keeps the states a video needs)."""
     u = env.unwrapped
     track = deviation = foot_path = 0.0
@@ -75,9 +78,18 @@ def track(
     momentum = _Momentum() if u.free_bus else None
     info: dict = {}
     first: dict[str, Any] | None = None  # the first unexpected contact, to name it in a failure
+    # the joints when the latch reports it closed (the step it turns from open to closed)
+    latched: bool | None = None
+    latch_q: np.ndarray | None = None
     for steps, a in enumerate(targets.astype(np.float32), start=1):
         _, _, terminated, _, info = env.step(a)
-        track = max(track, float(np.abs(u.agent.robot.get_qpos()[0].numpy() - a[:5]).max()))
+        q = u.agent.robot.get_qpos()[0].numpy()
+        track = max(track, float(np.abs(q - a[:5]).max()))
+        if "is_grasped" in info:
+            now = bool(info["is_grasped"][0])
+            if now and latched is False:
+                latch_q = q.astype(float)
+            latched = now
         hits: list[dict[str, Any]] | None = [] if first is None else None
         contacts.add(
             tally, contacts.step_contacts(u.scene, *context(u), module_at=module_at, unexpected=hits)
@@ -108,6 +120,7 @@ def track(
         contacts=tally,
         unexpected_contact_steps=contacts.unexpected_steps(tally),
         **({} if first is None else {"first_unexpected_contact": first}),
+        **({} if latch_q is None else {"latch_q": latch_q}),
         foot_b_path_m=foot_path,
         joint_travel_rad=float(np.abs(np.diff(targets[:steps, :5], axis=0)).sum()),
         q_end=u.agent.robot.get_qpos()[0].numpy().astype(float),
@@ -280,13 +293,22 @@ def run_carry(
     state: ArmState | None = None,
     poses: dict[int, np.ndarray] | None = None,
     bus: BusTracker | None = None,
+    believed: np.ndarray | None = None,
+    align: bool = True,
 ) -> dict[str, Any]:
     """One physical handling episode from ``state`` (default: at rest at the carry's start pose)
     with the modules at ``poses`` (default: their lattice poses); returns its measurements and
     the modules' final poses (in the bus frame). On a free bus (``bus.free``) the carry is two
     episodes: the approach onto the grasp face (a walk step; the module is part of the bus), then,
     latched where foot_b measured it, the carry with the module welded to foot_b (momentum is
-    conserved only within one articulation: no drive between bodies is used)."""
+    conserved only within one articulation: no drive between bodies is used).
+
+    On the fixed bus the arm also estimates the module from its encoders
+    (:mod:`.fine_align`): ``believed`` is where the arm believes the module is before the carry
+    (its own estimate where it left it; default its lattice pose in ``config``), and
+    ``estimated_pose`` in the result where it estimates it at the end (None without a latch).
+    When the scripted carry ends without a dock, the module is fine-aligned on that estimate
+    (``align``; ``fine_alignment`` in the result says what each round corrected)."""
     bus = bus or BusTracker()
     q0, seed = perturb.start(setup.init_qpos if state is None else state.q)
     dt = 1.0 / SpacecraftStructureEnv.CONTROL_FREQ
@@ -345,8 +367,24 @@ def run_carry(
             return carried, min(float(np.linalg.norm(p - e)) for e in ends) <= L + DOCK_WINDOW_M, feet
 
         res = track(env, targets, recorder, context)
+        latch_q, in_foot = res.pop("latch_q", None), None
+        if latch_q is not None and not bus.free:
+            known = pose_matrix(*_cell_of(config, setup.move.module)) if believed is None else believed
+            in_foot = latched_in_foot(setup.base_pose, latch_q, known)
+            if align and not bool(res["info"]["is_docked"][0]):
+
+                def play(rows: np.ndarray) -> dict[str, Any]:
+                    return track(env, rows, recorder, context)
+
+                def failed(r: dict[str, Any]) -> bool:
+                    return motion_error(r) is not None
+
+                res = fine_align(res, setup.base_pose, in_foot, setup.goal_pose, dt, play, failed)
         info = res.pop("info")
         res.pop("steps")
+        res["estimated_pose"] = (
+            None if in_foot is None else estimated_pose(setup.base_pose, res["q_end"], in_foot)
+        )
         poses_end = u.structure_poses()
     finally:
         env.close()

@@ -12,7 +12,10 @@ The carries are always simulated; the walks are simulated with the default
   latches and releases it. Joint tracking, foot_b's distance from its planned path, every contact
   by class (:mod:`maniskill_recon.contacts`) and the docking error before the release are measured
   in the simulation. A move fails on any unexpected contact, on a path deviation beyond the
-  planner's 1 cm clearance (:data:`PATH_TOL_MM`), or when the module does not dock.
+  planner's 1 cm clearance (:data:`PATH_TOL_MM`), or when the module does not dock. A carry whose
+  script ends without the dock is first fine-aligned (:mod:`maniskill_recon.sim.fine_align`) on
+  the arm's own estimate of the module (its encoders at the latch and where it left the module:
+  the report's ``fine_alignment``); a carry that docks in its script is untouched.
 * **Walking** (physical mode). Between carries the arm walks along the surface map's A* footholds
   (:mod:`maniskill_recon.motion.walking` plans each swing: lift, quintic swing, lower, free of the arm
   model's collisions with the structure and itself; a step with no such swing is detoured around,
@@ -404,6 +407,9 @@ def _execute_plan(
         mid: pose_matrix(c, o)
         for mid, c, o in zip(config.ids, config.cells, config.orientations, strict=True)
     }
+    # where the arm believes each module is: its lattice pose until the arm carries it, then the
+    # arm's own estimate where it released it (encoders and latch: sim.fine_align), never `poses`
+    believed = dict(poses)
     if recorder is None and video is not None:
         recorder = Recorder(task)
     base: int | None = None
@@ -461,8 +467,11 @@ def _execute_plan(
             _summarise_walk(walk_stats)
             row["walk"] = walk_stats
             bar.set_postfix_str(f"move {n + 1}: carrying")
-            res = run_carry(task, config, setup, recorder, perturb, start_state, poses, tracker)
-            row.update({k: v for k, v in res.items() if k not in ("poses", "q_end", "qd_end", "docked")})
+            res = run_carry(
+                task, config, setup, recorder, perturb, start_state, poses, tracker, believed[move.module]
+            )
+            hidden = ("poses", "q_end", "qd_end", "docked", "estimated_pose")
+            row.update({k: v for k, v in res.items() if k not in hidden})
             row["wall_time_s"] = time.perf_counter() - t0
             for mid, T in zip(config.ids, res["poses"], strict=True):
                 poses[mid] = T
@@ -478,6 +487,8 @@ def _execute_plan(
                 failed, row["reason"] = (n, reason), reason
                 break
             row.update(success=True, reason="ok")
+            if res["estimated_pose"] is not None:
+                believed[move.module] = res["estimated_pose"]
             if recorder is not None:
                 recorder.end(carried=True)
             bar.update()

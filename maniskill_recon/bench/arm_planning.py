@@ -131,6 +131,7 @@ def run_task(
             if rep["totals"]["dock_pos_error_mm"]
             else None,
             sim_to_wall=rep["totals"]["sim_to_wall"],
+            fine_aligned_moves=rep["totals"]["fine_aligned_moves"],
         )
     return row
 
@@ -155,6 +156,7 @@ def summarise(suite: str, rows: list[dict[str, Any]], planner: str = "arm_aware"
         plan_s_p95=float(np.percentile(times, 95)) if times else None,
         executed_pct=100.0 * len(executed) / len(solved) if solved else None,
         unexpected_contact_steps=sum(r.get("unexpected_contact_steps") or 0 for r in solved),
+        fine_aligned_moves=sum(r.get("fine_aligned_moves") or 0 for r in solved),
     )
 
 
@@ -215,7 +217,10 @@ def run_arm_planning_bench(args: argparse.Namespace, argv: Sequence[str]) -> int
         "carries_per_lb = mean over solved tasks; executed = the plan executed in SAPIEN (carries "
         f"simulated with the dynamic payload; walks {bundled_walks} for the bundled suite, planned only "
         "for the others; each execution stopped after "
-        f"{args.exec_time_limit:g} s of wall time); unexpected_contact_steps summed over executed plans."
+        f"{args.exec_time_limit:g} s of wall time); unexpected_contact_steps summed over executed plans; "
+        "fine_aligned_moves: carries that ended their script outside the docking tolerance and were "
+        "fine-aligned on the arm's own estimate (summed over executed plans); optimal = solved with "
+        "the fewest carries of the search's move model proven (A* exhausted below the plan)."
     )
     write_tables(
         args.out_dir, "arm_planning", "Executable planning", provenance(argv), list(table[0]), table, notes

@@ -540,6 +540,8 @@ def _execute_plan(
             wall_time_s=wall,
             sim_to_wall=sim_time / wall if wall > 0 else None,
             walking_steps=sum(w["steps"] for w in walks),
+            # carries that needed the closed-loop fine alignment after their script (sim.fine_align)
+            fine_aligned_moves=sum("fine_alignment" in m for m in moves),
             walking_time_s=sum(w["sim_time_s"] for w in walks),
             walking_contact_steps=sum(w["unexpected_contact_steps"] for w in walks),
             carry_contact_steps=sum(m.get("unexpected_contact_steps", 0) for m in moves),

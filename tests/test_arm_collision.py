@@ -169,7 +169,7 @@ def test_walk_refuses_a_step_whose_every_swing_touches(monkeypatch: pytest.Monke
     q = next(x for x in ik(np.linalg.inv(root) @ smap.foothold(b, 0)))
     c = next(n for n in sorted(smap.graph[b]) if n != a)
 
-    def touching(root, q0, ends, cubes, land):  # noqa: ANN001, ANN202
+    def touching(root, q0, ends, cubes, land, **kwargs):  # noqa: ANN001, ANN003, ANN202
         return 3, ends[0][1], walking.make_swing(q0, ends[0][1], land=land)
 
     monkeypatch.setattr(walking, "plan_swing", touching)

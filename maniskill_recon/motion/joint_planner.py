@@ -3,7 +3,8 @@
 The walking planner's swings are quintic joint segments between a few knots; where no direct
 swing clears the structure and the arm itself, this finds the knots. The path is a polyline in
 joint space (each segment is later played as a quintic at rest at both ends, which follows the
-segment exactly), checked densely (every :data:`EDGE_STEP_RAD` of the largest joint change).
+segment exactly), checked densely (every :data:`EDGE_STEP_RAD` of the largest joint change, or
+every ``step_rad`` given).
 
 Deterministic: the random samples come from ``numpy.random.default_rng(seed)``.
 """
@@ -24,9 +25,10 @@ EXTEND_RAD = 0.4
 Blocked = Callable[[np.ndarray], bool]
 
 
-def edge_free(blocked: Blocked, a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether the straight joint line ``a -> b`` (``a`` excluded) is collision-free."""
-    n = max(1, math.ceil(float(np.abs(b - a).max()) / EDGE_STEP_RAD))
+def edge_free(blocked: Blocked, a: np.ndarray, b: np.ndarray, step_rad: float = EDGE_STEP_RAD) -> bool:
+    """Whether the straight joint line ``a -> b`` (``a`` excluded), checked every ``step_rad`` of
+    the largest joint change, is collision-free."""
+    n = max(1, math.ceil(float(np.abs(b - a).max()) / step_rad))
     t = np.linspace(0.0, 1.0, n + 1)[1:, None]
     return not blocked(a + t * (b - a))
 
@@ -58,16 +60,16 @@ def _steer(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     return x if d <= EXTEND_RAD else a + (x - a) * (EXTEND_RAD / d)
 
 
-def _extend(tree: _Tree, x: np.ndarray, blocked: Blocked) -> int | None:
+def _extend(tree: _Tree, x: np.ndarray, blocked: Blocked, step_rad: float) -> int | None:
     near = tree.nearest(x)
     new = _steer(tree.q[near], x)
-    return tree.add(new, near) if edge_free(blocked, tree.q[near], new) else None
+    return tree.add(new, near) if edge_free(blocked, tree.q[near], new, step_rad) else None
 
 
-def _connect(tree: _Tree, x: np.ndarray, blocked: Blocked) -> int | None:
+def _connect(tree: _Tree, x: np.ndarray, blocked: Blocked, step_rad: float) -> int | None:
     """Extend ``tree`` towards ``x`` until it reaches it (its node index) or is blocked (None)."""
     while tree.n < len(tree.q):
-        i = _extend(tree, x, blocked)
+        i = _extend(tree, x, blocked, step_rad)
         if i is None:
             return None
         if np.array_equal(tree.q[i], x):
@@ -75,11 +77,16 @@ def _connect(tree: _Tree, x: np.ndarray, blocked: Blocked) -> int | None:
     return None
 
 
-def shortcut(path: list[np.ndarray], blocked: Blocked) -> list[np.ndarray]:
-    """Greedy shortcutting: from each kept knot jump to the farthest later knot in free sight."""
+def shortcut(path: list[np.ndarray], blocked: Blocked, step_rad: float = EDGE_STEP_RAD) -> list[np.ndarray]:
+    """Greedy shortcutting: from each kept knot jump to the farthest later knot in free sight
+    (checked every ``step_rad``)."""
     out, i = [path[0]], 0
     while i < len(path) - 1:
-        j = next(j for j in range(len(path) - 1, i, -1) if j == i + 1 or edge_free(blocked, path[i], path[j]))
+        j = next(
+            j
+            for j in range(len(path) - 1, i, -1)
+            if j == i + 1 or edge_free(blocked, path[i], path[j], step_rad)
+        )
         out.append(path[j])
         i = j
     return out
@@ -93,13 +100,15 @@ def rrt_connect(
     seed: int = 0,
     max_nodes: int = 3000,
     max_samples: int = 6000,
+    step_rad: float = EDGE_STEP_RAD,
 ) -> list[np.ndarray] | None:
     """A shortcut collision-free joint polyline ``[start, ..., goal]``, or None when the trees do
     not meet within ``max_nodes`` nodes each or ``max_samples`` random samples. ``limits``:
     ``(dof, 2)`` sampling box (joint limits); ``blocked(qs)``: whether any of the postures ``qs``
-    collides. The endpoints are not checked."""
+    collides, asked every ``step_rad`` of the largest joint change along each edge. The
+    endpoints are not checked."""
     start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
-    if edge_free(blocked, start, goal):
+    if edge_free(blocked, start, goal, step_rad):
         return [start, goal]
     rng = np.random.default_rng(seed)
     a, b = _Tree(start, max_nodes), _Tree(goal, max_nodes)
@@ -108,11 +117,11 @@ def rrt_connect(
     for _ in range(max_samples):
         if a.n >= max_nodes or b.n >= max_nodes:
             break
-        i = _extend(a, rng.uniform(lo, hi), blocked)
+        i = _extend(a, rng.uniform(lo, hi), blocked, step_rad)
         if i is not None:
-            j = _connect(b, a.q[i], blocked)
+            j = _connect(b, a.q[i], blocked, step_rad)
             if j is not None:  # a.q[i] == b.q[j]: the trees meet there
                 s_tree, s_i, g_tree, g_i = (a, i, b, j) if a_from_start else (b, j, a, i)
-                return shortcut(s_tree.branch(s_i)[::-1] + g_tree.branch(g_i)[1:], blocked)
+                return shortcut(s_tree.branch(s_i)[::-1] + g_tree.branch(g_i)[1:], blocked, step_rad)
         a, b, a_from_start = b, a, not a_from_start
     return None

@@ -7,7 +7,10 @@ there. Of all rolls and IK branches at the next face, the swing with the fewest 
 .self_collision`) wins, then the least joint travel; higher lifts are tried only while every
 lower swing touches something; when every direct swing does, the arm stands up straight between
 the lifted ends (rests upright, turns, bends down), and when that touches too, RRT-Connect
-(:mod:`maniskill_recon.motion.joint_planner`) finds rest postures between them.
+(:mod:`maniskill_recon.motion.joint_planner`) finds rest postures between them. Only where a
+walk would stop for want of a free step is its last resort tried: from a stretched start, whose
+foot cannot be lifted along the normal, a short escape off the face, then RRT-Connect
+(:mod:`maniskill_recon.motion.walk_escape`).
 Candidates are ranked lazily (:func:`plan_swing`): each is scored only until it is sure to lose,
 which gives the same swing as scoring them all at about a third of the cost.
 After the step comes the **role swap**: walker5 is symmetric (a1 = a4, a2 = a3), so the arm seen
@@ -16,8 +19,8 @@ from its other end is again a walker5 chain; :func:`reroot` gives its joint vect
 :func:`walk` plans the steps; with a ``run`` callback (:func:`maniskill_recon.sim.execute
 .execute_plan` passes one that plays a ``SpacecraftWalkStep-v1`` episode) every swing is also
 simulated, and a foot that misses its foothold stops the walk. A step whose every swing
-touches something is never taken: the walk detours, and raises :class:`WalkError` when no
-detour helps.
+touches something is never taken: the walk detours; when no detour helps either, the same
+routes are tried again with the escape, and :class:`WalkError` is raised when that fails too.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch, ik
+from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, ik
 from maniskill_recon.model import Configuration
 from maniskill_recon.motion import chain_clearance, chain_collides, joint_positions, quintic, quintic_eval
 from maniskill_recon.motion.collision import swept_samples
@@ -42,17 +45,19 @@ from maniskill_recon.motion.handling import (
     _inv,
     dense_line,
 )
-from maniskill_recon.motion.joint_planner import Blocked, edge_free, rrt_connect
-from maniskill_recon.motion.self_collision import BOUND_SLACK_M, SELF_GAP_M, self_clearance, self_collides
+from maniskill_recon.motion.joint_planner import edge_free, rrt_connect
+from maniskill_recon.motion.self_collision import SELF_GAP_M as SELF_GAP_M
+from maniskill_recon.motion.self_collision import self_collides
 from maniskill_recon.motion.surface_map import (
     COLLISION_MARGIN_M,
-    FOOT_CLEARANCE_M,
     PLANNING_CLEARANCE_M,
     SurfaceMap,
-    foot_b_clearance,
 )
 from maniskill_recon.motion.timing import velocity_time
 from maniskill_recon.motion.trajectory import _sample_times, translated
+from maniskill_recon.motion.walk_escape import escape_vias
+from maniskill_recon.motion.walk_model import FOOT_B_MARGIN_M, SWING_CLEARANCE_M, ArmModel
+from maniskill_recon.motion.walk_model import FOOT_END_WINDOW_M as FOOT_END_WINDOW_M
 
 #: Lift heights of the free foot, tried in turn until a swing clears the structure.
 LIFTS_M = (L, 2 * L, 3 * L)
@@ -64,27 +69,12 @@ LIFTS_M = (L, 2 * L, 3 * L)
 MEASURED_REACH_TOL_M = 2e-3
 #: Joint-position match required by the role swap (the reversed chain must be the same arm).
 REROOT_TOL_M = 1e-6
-#: Clearance preferred beyond the collision model's margins (the PD loop lags ~2 cm at the tip):
-#: a tie-break among direct swings, and asked of RRT-Connect's paths away from their ends.
-SWING_CLEARANCE_M = 0.03
-#: Margin of foot_b's end (exact sphere-box and segment-box distances) against the cubes.
-FOOT_B_MARGIN_M = PLANNING_CLEARANCE_M
 #: Largest distance a point of the bare arm travels between two checked samples of a walking
 #: swing: one clearance, so every point between two samples is within half a clearance of one and
 #: a swing clear of the margins at its samples stays 5 mm clear between them: room for the walks'
 #: measured tracking error (under 2 mm at foot_b), which at the carries' step of two clearances
 #: could bring a plate into contact between two samples.
 WALK_STEP_M = PLANNING_CLEARANCE_M
-#: foot_b may touch the module it stands on at a swing's end only this close to where it stands
-#: (its plate's tile spheres reach 7 cm into the face there; the lift and landing lines run along
-#: the normal).
-FOOT_END_WINDOW_M = 0.1
-#: The chain's clearance from the cube foot_a stands on, whatever the joints: link1 runs along
-#: the face normal and its check starts ``FOOT_CLEARANCE_M`` out. Below :data:`SWING_CLEARANCE_M`,
-#: so that the swing planner's tie-break counts every sample (known without scoring them).
-ROOT_CUBE_CLEARANCE_M = FOOT_CLEARANCE_M - COLLISION_MARGIN_M
-#: Joint distance from a swing's lifted ends within which RRT-Connect asks no extra clearance.
-END_ZONE_RAD = 0.3
 #: ``collides(qs)``: ``(N, 5)`` postures -> ``(N,)`` bools.
 Collides = Callable[[np.ndarray], np.ndarray]
 #: Swing ends (the direct swings' best) handed to RRT-Connect when every direct swing touches.
@@ -246,11 +236,11 @@ def make_swing(
     vias: Sequence[np.ndarray] = (),
     land: bool = True,
 ) -> Swing:
-    """Lift off at ``q0`` by ``height`` (or ``(lift, approach)`` heights), quintic swings at rest
-    at each of ``vias``, then approach ``q1`` along its face normal (``land``; otherwise end at
-    ``q1`` itself)."""
+    """Lift off at ``q0`` by ``height`` (or ``(lift, approach)`` heights; a lift of 0: none, the
+    swing leaves ``q0`` by its first quintic), quintic swings at rest at each of ``vias``, then
+    approach ``q1`` along its face normal (``land``; otherwise end at ``q1`` itself)."""
     up_h, down_h = (height, height) if np.isscalar(height) else height
-    up = lift(q0, up_h)
+    up = lift(q0, up_h) if up_h > 0.0 else q0[None]
     down = lift(q1, down_h)[::-1] if land else q1[None]
     knots = [up[-1], *vias, down[0]]
     parts: list[tuple[str, Any, float]] = [("line", up, velocity_time(up) if len(up) > 1 else 0.0)]
@@ -277,135 +267,6 @@ def free_lift(q: np.ndarray, collides: Collides, height: float = L) -> float | N
     bad = collides(up[1:])
     k = len(bad) if not bad.any() else int(np.argmax(bad))
     return height * k / len(bad) if k else None
-
-
-@dataclass(frozen=True)
-class ArmModel:
-    """The arm's collision model for one swing, rooted at ``root`` among the ``cubes``: the chain
-    (:func:`~maniskill_recon.motion.chain_clearance`), itself (:func:`~maniskill_recon.motion
-    .self_clearance`) and foot_b's end (:func:`~maniskill_recon.motion.surface_map
-    .foot_b_clearance`) against every cube but those foot_b stands on at the swing's ends."""
-
-    root: np.ndarray
-    cubes: np.ndarray
-    foot_cubes: np.ndarray
-    #: ``(cube centre, foot_b position)`` of each end: foot_b stands on that cube there.
-    ends: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
-
-    @classmethod
-    def for_swing(cls, root: np.ndarray, cubes: np.ndarray, ends: Sequence[np.ndarray]) -> ArmModel:
-        """The model of a swing between the postures ``ends`` (its first and last samples)."""
-        keep = np.ones(len(cubes), dtype=bool)
-        on = []
-        for q in ends:
-            F = root @ fk(q)
-            # the cube whose face foot_b is docked on (a measured posture is a hair off the face)
-            under = F[:3, 3] - F[:3, 2] * (L / 2)
-            mine = np.linalg.norm(cubes - under, axis=1) <= L / 4
-            keep &= ~mine
-            on += [(cubes[k], F[:3, 3]) for k in np.nonzero(mine)[0]]
-        return cls(root, cubes, cubes[keep], tuple(on))
-
-    @property
-    def always_near(self) -> bool:
-        """Whether every posture comes within :data:`SWING_CLEARANCE_M` of a collision: when
-        foot_a stands on one of the cubes, whatever the joints, the checked chain starts
-        ``FOOT_CLEARANCE_M`` out along its normal, :data:`ROOT_CUBE_CLEARANCE_M` beyond the
-        margin from that cube."""
-        under = self.root[:3, 3] - self.root[:3, 2] * (L / 2)
-        on_cube = bool((np.linalg.norm(self.cubes - under, axis=1) <= L / 4).any())
-        return on_cube and ROOT_CUBE_CLEARANCE_M + 1e-3 < SWING_CLEARANCE_M
-
-    def foot_clearance(self, qs: np.ndarray) -> np.ndarray:
-        """``(N,)`` foot_b's end against the cubes: every cube but the ones it stands on at the
-        ends, and those too wherever foot_b is more than :data:`FOOT_END_WINDOW_M` from every
-        place it stood on them (a swing must not sweep the plate through its own face's module;
-        a step between two faces of one module leaves it near either face)."""
-        if not self.ends:
-            return foot_b_clearance(self.root, qs, self.foot_cubes)
-        qs = np.atleast_2d(qs)
-        feet = (self.root @ fk_batch(qs))[:, :3, 3]
-        stood: dict[bytes, tuple[np.ndarray, list[np.ndarray]]] = {}
-        for cube, foot in self.ends:
-            stood.setdefault(cube.tobytes(), (cube, []))[1].append(foot)
-        cubes = np.array([cube for cube, _ in stood.values()])
-        away = np.array(
-            [
-                np.all([np.linalg.norm(feet - foot, axis=1) > FOOT_END_WINDOW_M for foot in places], axis=0)
-                for _, places in stood.values()
-            ]
-        )  # (cubes stood on, N): whether each of them is checked at each posture
-        # one batch per set of checked cubes (the distance to a set is the least of its cubes')
-        code = (1 << np.arange(len(cubes))) @ away  # the set's bits
-        d = np.empty(len(qs))
-        for k in np.unique(code):
-            rows = np.nonzero(code == k)[0]
-            checked = np.vstack([self.foot_cubes, cubes[away[:, rows[0]]]])
-            d[rows] = foot_b_clearance(self.root, qs[rows], checked)
-        return d
-
-    def clearance(self, qs: np.ndarray) -> np.ndarray:
-        """``(N,)`` smallest clearance beyond the model's margins (negative: a collision)."""
-        return np.minimum.reduce(
-            [
-                chain_clearance(self.root, qs, self.cubes) - COLLISION_MARGIN_M,
-                self_clearance(qs) - SELF_GAP_M,
-                self.foot_clearance(qs) - FOOT_B_MARGIN_M,
-            ]
-        )
-
-    def counted_clearance(self, qs: np.ndarray) -> np.ndarray:
-        """``(N,)`` :meth:`clearance` where it decides the swing planner's counts: below every
-        threshold ``t`` in ``[0, SWING_CLEARANCE_M]`` exactly where :meth:`clearance` is (its value
-        may differ elsewhere). Cheaper: the cubes' distances are exact only up to the thresholds,
-        and the foot and self tests run only on postures still clear (>= 0) of the structure."""
-        d = chain_clearance(self.root, qs, self.cubes, exact_m=COLLISION_MARGIN_M + SWING_CLEARANCE_M)
-        d = d - COLLISION_MARGIN_M
-        # exact a hair beyond the largest threshold: elsewhere at least that, so that the
-        # subtraction's rounding cannot bring a bound below the threshold
-        self_exact = SELF_GAP_M + SWING_CLEARANCE_M + BOUND_SLACK_M
-        tests = (
-            lambda x: self.foot_clearance(x) - FOOT_B_MARGIN_M,
-            lambda x: self_clearance(x, exact_m=self_exact) - SELF_GAP_M,
-        )
-        for test in tests:
-            clear = np.nonzero(d >= 0.0)[0]
-            if len(clear):
-                d[clear] = np.minimum(d[clear], test(qs[clear]))
-        return d
-
-    def collides(self, qs: np.ndarray, clearance: float = 0.0) -> np.ndarray:
-        """``(N,)`` whether each posture comes within ``clearance`` of a collision."""
-        return self.clearance(qs) < clearance
-
-    def blocked(self, clearance: float = 0.0) -> Blocked:
-        """RRT-Connect's test: does any posture come within ``clearance`` of a collision (the
-        structure tests first, the self test only when they pass: most rejected edges hit it)."""
-
-        reach = COLLISION_MARGIN_M + clearance
-        # chain_clearance exact a hair beyond the threshold: the pairs it leaves out are provably
-        # farther (with room for rounding), the rest give the exact distance
-        exact = reach + BOUND_SLACK_M
-
-        def blocked(qs: np.ndarray) -> bool:
-            if bool((chain_clearance(self.root, qs, self.cubes, exact_m=exact) < reach).any()):
-                return True
-            if bool((self.foot_clearance(qs) < FOOT_B_MARGIN_M + clearance).any()):
-                return True
-            return bool(self_collides(qs, SELF_GAP_M + clearance).any())
-
-        return blocked
-
-    def blocked_away_from(self, a: np.ndarray, b: np.ndarray) -> Blocked:
-        """:meth:`blocked` asking :data:`SWING_CLEARANCE_M` more, except within
-        :data:`END_ZONE_RAD` of the ends ``a`` and ``b`` (which sit by the faces)."""
-        strict, plain = self.blocked(SWING_CLEARANCE_M), self.blocked()
-
-        def blocked(qs: np.ndarray) -> bool:
-            near = (np.abs(qs - a).max(axis=1) < END_ZONE_RAD) | (np.abs(qs - b).max(axis=1) < END_ZONE_RAD)
-            return bool((near.any() and plain(qs[near])) or (not near.all() and strict(qs[~near])))
-
-        return blocked
 
 
 def _upright(q: np.ndarray) -> np.ndarray:
@@ -478,10 +339,14 @@ def plan_swing(
     cubes: np.ndarray,
     land: bool,
     rrt: bool = True,
+    escape: bool = False,
 ) -> tuple[int, np.ndarray, Swing]:
     """The swing from ``q0`` to one of ``ends`` (``(roll, q)``) with the fewest colliding samples,
     then the least joint travel: ``(colliding samples, q_end, swing)``. Direct swings first, then
-    through the upright arm, then (``rrt``, the costly last resort: seconds) RRT-Connect.
+    through the upright arm, then (``rrt``, the costly last resort: seconds) RRT-Connect; with
+    ``escape`` too, when all of those touch, RRT-Connect from an escape posture off a stretched
+    start (:mod:`maniskill_recon.motion.walk_escape`). Without ``escape`` (the default) the stages
+    and their swings are exactly those of the planner before the escape existed.
 
     Candidates are scored lazily (most promising first, each only until it is sure to lose): the
     same swing as scoring every sample of every candidate, at a fraction of the cost."""
@@ -550,6 +415,18 @@ def plan_swing(
                     break
             if options[-1].hits == 0:
                 break
+    if escape and rrt and best[0].hits > 0:  # that touches too: leave the start by an escape
+        for k, lead in enumerate(leaders()):
+            q1 = lead.q1
+            model = model_to(q1)
+            h1 = free_lift(q1, model.collides) if land else 0.0
+            if h1 is None or (not land and bool(model.collides(q1[None])[0])):
+                continue
+            vias = escape_vias(model, q0, _upright(q0), lift(q1, h1)[-1] if land else q1, seed=k)
+            if vias is not None:
+                rank([propose(q1, (0.0, h1), vias)])
+                if options[-1].hits == 0:
+                    break
     win = best[0]
     return win.hits, win.q1, win.swing
 
@@ -612,8 +489,11 @@ def walk(
     path, k = list(nodes), 0
     stats = new_stats(nodes)
 
-    def step_onto(b: int, route: list[int]) -> tuple[int, np.ndarray, Swing, np.ndarray] | None:
-        """(colliding samples, landing joints, swing, the foothold's frame with its roll)."""
+    def step_onto(
+        b: int, route: list[int], escape: bool = False
+    ) -> tuple[int, np.ndarray, Swing, np.ndarray] | None:
+        """(colliding samples, landing joints, swing, the foothold's frame with its roll); the swing
+        may leave a stretched start by an escape (``escape``, see :func:`plan_swing`)."""
         ends = [
             (r, q_step)
             for r in range(4)
@@ -622,7 +502,7 @@ def walk(
         ]
         if not ends:
             return None
-        hits, q_end, sw = plan_swing(state.root, state.q, ends, cubes, land=True)
+        hits, q_end, sw = plan_swing(state.root, state.q, ends, cubes, land=True, escape=escape)
         roll = next(r for r, q_step in ends if q_step is q_end)
 
         def goes_on(q: np.ndarray, r: int) -> bool:
@@ -662,8 +542,10 @@ def walk(
         best, candidate = None, path
         stuck.clear()
         avoid = {(a, path[k - 1]), (path[k - 1], a)} if k > 0 else set()
+        tried: list[list[int]] = []
         while True:
             b = candidate[k + 1]
+            tried.append(candidate)
             got = step_onto(b, candidate)
             if got is not None and (best is None or got[0] < best[0][0]):
                 best = (got, candidate)
@@ -675,6 +557,14 @@ def walk(
                 candidate = path[:k] + smap.path(a, path[-1], avoid=avoid)
             except nx.NetworkXNoPath:
                 break
+        if (best is None or best[0][0] > 0) and not stuck:
+            # the last resort, only where the walk would stop here (so that every walk found
+            # without it stays the same): the routes again, each swing allowed an escape
+            for candidate in tried:
+                got = step_onto(candidate[k + 1], candidate, escape=True)
+                if got is not None and got[0] == 0:
+                    best = (got, candidate)
+                    break
         if (best is None or best[0][0] > 0) and stuck:
             best = stuck[0][0], stuck[0][1]  # the free last step after all (the carry start decides)
         if best is None or best[0][0] > 0:

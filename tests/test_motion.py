@@ -252,15 +252,22 @@ def test_cartesian_line_endpoints() -> None:
 
 def test_resampled_lines_keep_the_guide_branch_from_a_singular_start() -> None:
     """A dock line that starts with the arm stretched (q3 = 0; default16's fifth carry): both
-    elbow branches leave the start equally near it, so nearest-the-previous-sample alone picks a
-    branch by the sample count (the positive control). Guided by a line, every resampling (the
-    dense collision-check line, the executed quintic-timed line) ends where its guide does."""
+    elbow branches leave the start equally near it (the positive control: nearest-the-previous
+    sample alone is a tie, decided by rounding, which differs with the sample count and the
+    machine). Guided by a line of either elbow, every resampling (the dense collision-check line,
+    the executed quintic-timed line) ends where its guide does."""
     T2 = np.array([[-1.0, 0, 0, 2 * L], [0, -1, 0, L], [0, 0, 1, 2 * L], [0, 0, 0, 1]])
     T3 = translated(T2, np.array([0.0, 0.0, -L]))
     q2 = ik(T2)[0]
     assert q2[2] == 0.0
-    coarse = {n: cartesian_line(T2, T3, n, q2) for n in (10, 11)}
-    assert abs(coarse[10][-1][2] - coarse[11][-1][2]) > 2.0  # q3 = +-1.23: the two elbows
+    T1 = interpolate_pose(T2, T3, 1.0 / 9.0)  # the line's second sample (of 10)
+    first = sorted(ik(T1), key=lambda q: float(np.abs(q - q2).sum()))[:2]
+    assert {bool(q[2] > 0) for q in first} == {True, False}  # the two nearest are the two elbows ...
+    gaps = [float(np.abs(q - q2).sum()) for q in first]
+    assert gaps[1] - gaps[0] < 1e-9  # ... equally near the start: a tie
+    # a guide of each elbow: the start, then the line on from that elbow's second sample
+    coarse = {bool(q[2] > 0): np.vstack([q2, cartesian_line(T1, T3, 9, q)]) for q in first}
+    assert abs(coarse[True][-1][2] - coarse[False][-1][2]) > 2.0  # q3 = +-1.23: the two elbows
     for guide in coarse.values():
         for n in (10, 11, 12, 20, 37):
             np.testing.assert_allclose(cartesian_line(T2, T3, n, q2, guide)[-1], guide[-1], atol=1e-9)

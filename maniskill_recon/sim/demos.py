@@ -20,11 +20,12 @@ dot-separated part, every replay output at least four: they cannot be equal.
 
 Cost per episode: the reset's oracle sampling (:class:`~maniskill_recon.sim.randomization.HandlingSampler`)
 and ManiSkill's per-step work. The recording adds little: the state after every step is read from
-the bodies (:func:`~maniskill_recon.sim.fast_reads.sim_state_of`) and :func:`buffered_recorder`
-joins the step arrays once per episode; both give ManiSkill's own files. With one env on the CPU
-the tasks' per-step bookkeeping takes shortcuts (``SINGLE_ENV_SHORTCUTS``: the latch, dock and
-fail masks as Python floats, pure reads skipped where they decide nothing) that give the same
-files bit for bit (``tests/test_handling_fast.py``).
+the bodies as one float32 row (``flat_state_dict``, :func:`~maniskill_recon.sim.fast_reads.sim_state_row`)
+and :func:`~maniskill_recon.sim.demo_recorder.buffered_recorder` joins the step arrays once per
+episode; both give ManiSkill's own files. With one env on the CPU the tasks' per-step bookkeeping
+takes shortcuts (``SINGLE_ENV_SHORTCUTS``: the latch, dock and fail masks as Python floats, pure
+reads skipped where they decide nothing, no contact test without contacts) that give the same
+files bit for bit (``tests/test_handling_fast.py``, ``tests/test_demo_identity.py``).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ import torch
 
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.files import write_json_atomic
+from maniskill_recon.sim.demo_recorder import buffered_recorder
 from maniskill_recon.sim.scene_gc import frozen_between_scenes
 
 CONTROL_MODE = "pd_joint_pos"
@@ -87,97 +89,6 @@ def make_demo_env(env_id: str, task: Any = None, obs_mode: str = "state") -> Any
     return gym.make(env_id, sim_backend="physx_cpu", **kwargs)
 
 
-#: The per-step fields of ``RecordEpisode``'s trajectory buffer, in its order.
-_FIELDS = ("state", "observation", "action", "reward", "terminated", "truncated", "done", "success", "fail")
-
-
-def _joined(first: Any, rows: list[Any]) -> Any:
-    """``first`` with ``rows`` appended along the time axis, leaf by leaf (nested dicts of arrays):
-    what ``common.append_dict_array`` gives when applied row by row."""
-    if isinstance(first, dict):
-        return {k: _joined(v, [r[k] for r in rows]) for k, v in first.items()}
-    if any(r.ndim != first.ndim for r in rows):  # ManiSkill's own shape fix-ups, one at a time
-        from mani_skill.utils import common
-
-        for r in rows:
-            first = common.append_dict_array(first, r)
-        return first
-    return np.concatenate([first, *rows])
-
-
-def _row(x: Any) -> Any:
-    """``common.to_numpy(common.batch(x))`` of one step's value (a leading axis of 1), copied (the
-    row is kept until the episode is flushed, and the env may reuse its tensors)."""
-    if isinstance(x, torch.Tensor):
-        try:  # a CPU tensor without grad (every one the CPU env gives): its own array
-            return x.numpy()[None].copy()
-        except (RuntimeError, TypeError):
-            return x.detach().cpu().numpy()[None].copy()
-    if isinstance(x, dict):
-        return {k: _row(v) for k, v in x.items()}
-    if isinstance(x, np.ndarray):
-        return x.reshape(1, 1).copy() if x.shape == () else x[None].copy()
-    from mani_skill.utils import common
-
-    return common.to_numpy(common.batch(x))
-
-
-def buffered_recorder(env: Any, **kwargs: Any) -> Any:
-    """ManiSkill's ``RecordEpisode`` (trajectories only, no video) that keeps each step's arrays
-    in a list and joins them once, before a flush or a reset: ManiSkill's concatenates every
-    array of the buffer at every step (quadratic in the episode's length). The files written are
-    the same (``tests/test_demo_speed.py`` compares them)."""
-    import gymnasium as gym
-    from mani_skill.utils.wrappers.record import RecordEpisode
-
-    class BufferedRecordEpisode(RecordEpisode):
-        def __init__(self, env: Any, **kw: Any) -> None:
-            if kw.pop("save_video", False):
-                raise ValueError("the buffered recorder writes trajectories only (save_video=False)")
-            super().__init__(env, save_video=False, **kw)
-            self._rows: list[dict[str, Any]] = []
-
-        def step(self, action: Any) -> Any:
-            obs, rew, terminated, truncated, info = gym.Wrapper.step(self, action)
-            if self.save_trajectory:
-                row = dict(
-                    state=_row(self.base_env.get_state_dict()) if self.record_env_state else None,
-                    observation=_row(obs),
-                    action=_row(action),
-                    reward=_row(rew) if self.record_reward else None,
-                    terminated=_row(terminated),
-                    truncated=_row(truncated),
-                    done=_row(terminated | truncated),
-                    success=_row(info["success"]) if "success" in info else None,
-                    fail=_row(info["fail"]) if "fail" in info else None,
-                )
-                self._rows.append(row)
-            self._elapsed_record_steps += 1
-            return obs, rew, terminated, truncated, info
-
-        def _fold(self) -> None:
-            rows, self._rows = self._rows, []
-            buf = self._trajectory_buffer
-            if not rows or buf is None:
-                return
-            for name in _FIELDS:
-                first = getattr(buf, name)
-                if name in ("success", "fail") and rows[-1][name] is None:
-                    setattr(buf, name, None)  # as ManiSkill: the info of the last step decides
-                elif first is not None and rows[0][name] is not None:
-                    setattr(buf, name, _joined(first, [r[name] for r in rows]))
-
-        def reset(self, *args: Any, **kw: Any) -> Any:
-            self._fold()
-            return super().reset(*args, **kw)
-
-        def flush_trajectory(self, *args: Any, **kw: Any) -> Any:
-            self._fold()
-            return super().flush_trajectory(*args, **kw)
-
-    return BufferedRecordEpisode(env, **kwargs)
-
-
 def play_scripted(env: Any, seed: int) -> tuple[bool, int, str]:
     """Reset to episode ``seed`` and play its scripted solution until it ends: ``(success, steps,
     outcome)``, the outcome ``"success"``, ``"fail"`` (a fail condition ended it), ``"truncated"``
@@ -185,11 +96,15 @@ def play_scripted(env: Any, seed: int) -> tuple[bool, int, str]:
     env.reset(seed=seed)
     info: dict[str, Any] = {}
     steps, outcome = 0, "not done"
-    for action in env.unwrapped.scripted_actions():
+    # the rows as tensors: the env takes them as they are (ManiSkill copies a numpy action into a
+    # new tensor), and a recorder stores the same values and dtype either way
+    actions = torch.from_numpy(np.ascontiguousarray(env.unwrapped.scripted_actions()))
+    for action in actions:
         _, _, terminated, truncated, info = env.step(action)
         steps += 1
-        if bool(terminated[0]) or bool(truncated[0]):
-            outcome = "truncated" if bool(truncated[0]) and not bool(terminated[0]) else "fail"
+        term, trunc = bool(terminated), bool(truncated)  # one env: one-element tensors
+        if term or trunc:
+            outcome = "truncated" if trunc and not term else "fail"
             break
     ok = bool(info.get("success", [False])[0])
     return ok, steps, "success" if ok else outcome

@@ -12,7 +12,7 @@ several envs, ManiSkill's own accessors are used.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -117,6 +117,23 @@ def _state_layout(scene: Any) -> tuple[list[tuple[str, Any, Any]], list[tuple[st
     return actors, arts
 
 
+def _articulation_row(root: Any, body: Any, px: Any) -> np.ndarray:
+    """ManiSkill's state row of an articulation: root pose, root velocities, qpos, qvel."""
+    pose = root.entity_pose
+    parts = (pose.p, pose.q, body.linear_velocity, body.angular_velocity, px.qpos, px.qvel)
+    return np.concatenate(parts).astype(np.float32, copy=False)
+
+
+def _fill_actor_rows(rows: np.ndarray, actors: list[tuple[str, Any, Any]]) -> None:
+    """Each actor's state row (pose, then its velocities; zero for a kinematic one, as ManiSkill's)
+    into the zeroed ``(len(actors), 13)`` float32 ``rows``."""
+    for row, (_, entity, body) in zip(rows, actors, strict=True):
+        pose = entity.pose
+        row[:3], row[3:7] = pose.p, pose.q
+        if body is not None:
+            row[7:10], row[10:13] = body.linear_velocity, body.angular_velocity
+
+
 def sim_state_of(scene: Any) -> dict:
     """``scene.get_sim_state()`` (ManiSkill's state of every non-static actor and every
     articulation, float32 ``(1, D)`` tensors), read from the SAPIEN bodies directly on the CPU
@@ -128,18 +145,54 @@ def sim_state_of(scene: Any) -> dict:
     actors, arts = _state_layout(scene)
     out: dict = {}
     if actors:
-        rows = np.zeros((len(actors), 13), dtype=np.float32)  # kinematic: zero velocities, as ManiSkill's
-        for row, (_, entity, body) in zip(rows, actors, strict=True):
-            pose = entity.pose
-            row[:3], row[3:7] = pose.p, pose.q
-            if body is not None:
-                row[7:10], row[10:13] = body.linear_velocity, body.angular_velocity
+        rows = np.zeros((len(actors), 13), dtype=np.float32)
+        _fill_actor_rows(rows, actors)
         out["actors"] = {name: torch.from_numpy(rows[i : i + 1]) for i, (name, _, _) in enumerate(actors)}
     if arts:
         state: dict[str, torch.Tensor] = {}
         for name, root, body, px in arts:
-            pose = root.entity_pose
-            parts = (pose.p, pose.q, body.linear_velocity, body.angular_velocity, px.qpos, px.qvel)
-            state[name] = torch.from_numpy(np.concatenate(parts).astype(np.float32, copy=False)[None])
+            state[name] = torch.from_numpy(_articulation_row(root, body, px)[None])
         out["articulations"] = state
     return out
+
+
+class FlatState(NamedTuple):
+    """A state dict of two levels (group, key) of ``(1, w)`` float32 arrays as one ``(1, D)``
+    float32 row, the leaves side by side in the dict's order, and its layout: what the
+    demonstration recorder keeps per step (its leaves are cut out once per episode)."""
+
+    layout: tuple[tuple[str, str, int], ...]  # (group, key, width) of each leaf, in order
+    row: np.ndarray
+
+    def leaves(self, block: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+        """The state dict of ``block`` (rows of this layout: the leaves on its last axis, views)."""
+        out: dict[str, dict[str, np.ndarray]] = {}
+        start = 0
+        for group, key, width in self.layout:
+            out.setdefault(group, {})[key] = block[..., start : start + width]
+            start += width
+        return out
+
+
+def sim_state_row(scene: Any) -> FlatState | None:
+    """:func:`sim_state_of` as a :class:`FlatState` (the same float32 values, no tensors), on the
+    CPU backend with one env; None otherwise."""
+    if scene.gpu_sim_enabled or scene.num_envs != 1:
+        return None
+    actors, arts = _state_layout(scene)
+    cached = scene.__dict__.get("_recon_flat_layout")
+    if cached is None or cached[0] is not actors:
+        widths = [13 + 2 * len(px.qpos) for _, _, _, px in arts]
+        layout = tuple(("actors", name, 13) for name, _, _ in actors) + tuple(
+            ("articulations", name, w) for (name, _, _, _), w in zip(arts, widths, strict=True)
+        )
+        cached = scene.__dict__["_recon_flat_layout"] = (actors, layout, 13 * len(actors) + sum(widths))
+    _, layout, width = cached
+    row = np.zeros((1, width), dtype=np.float32)
+    n = 13 * len(actors)
+    _fill_actor_rows(row[0, :n].reshape(len(actors), 13), actors)
+    for _, root, body, px in arts:
+        values = _articulation_row(root, body, px)
+        row[0, n : n + len(values)] = values
+        n += len(values)
+    return FlatState(layout, row)

@@ -184,6 +184,7 @@ class SpacecraftHandlingEnv(LatchState, HandlingLatch, HandlingFail, HandlingEpi
             self._dock_ang_err[env_idx] = torch.nan
             self._latch_pose[env_idx] = 0.0
             self._set_scales(env_idx, setups, q0)
+        self.__dict__.pop("_merged_targets", None)  # the goal and grasp frames written above
 
     def _set_scales(self, env_idx: torch.Tensor, setups: list[HandlingSetup], q0: np.ndarray) -> None:
         """The reward's stage-start distances (:mod:`.reward`), from the episode's nominal start."""

@@ -10,6 +10,7 @@ arm can hold it. Contacts are read from the CPU backend only; the GPU backend re
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,11 @@ from maniskill_recon.kinematics.constants import ARM_LENGTH_M
 from maniskill_recon.motion.handling import DOCK_WINDOW_M, L
 from maniskill_recon.sim.fast_reads import pose_of, raw_pose_of
 from maniskill_recon.sim.handling_latch import f32
+
+#: Relative margin of the float64 shortcut of the reach test (:meth:`HandlingFail._too_far_single`):
+#: the float32 expression's rounding (the differences, squares, sum and root) stays below 1e-6 of
+#: the distance.
+_FAR_MARGIN = 1e-5
 
 
 class HandlingFail:
@@ -46,19 +52,36 @@ class HandlingFail:
     def _fail(self) -> torch.Tensor:
         """(B,) the fail conditions (see the module docstring)."""
         if self._single_cpu:
-            return torch.tensor([self._fails_single()], device=self.device)
+            return torch.full((1,), self._fails_single(), dtype=torch.bool, device=self.device)
         far = torch.linalg.norm(pose_of(self.carried).p - self._base_raw[:, :3], dim=-1) > ARM_LENGTH_M + L
         return self._unexpected_contact() | self._joints_at_limit() | (far & ~self._docked)
 
     def _fails_single(self) -> bool:
         """:meth:`_fail` of one env on the CPU, its conditions tested in turn (each is a pure
-        read) and compared as Python floats against the float32 threshold."""
-        if bool(self._unexpected_contact()[0]) or self._joint_at_limit_single():
+        read) and compared as Python floats against the float32 threshold. With no contact at
+        all in the last substep (nearly every step of a scripted carry) none is unexpected, and
+        nothing of the contact test is computed."""
+        if self.scene.px.get_contacts() and bool(self._unexpected_contact()):
             return True
-        if bool(self._docked[0]):
+        if self._joint_at_limit_single():
+            return True
+        if bool(self._docked):
             return False
-        dist = torch.linalg.norm(pose_of(self.carried).p - self._base_raw[:, :3], dim=-1)
-        return float(dist[0]) > f32(ARM_LENGTH_M + L)
+        return self._too_far_single()
+
+    def _too_far_single(self) -> bool:
+        """Whether the carried module is farther from the base than the arm can hold it, as the
+        float32 tensor expression of :meth:`_fail` decides it: from the float32 positions in
+        float64 where the distance is clear of the threshold by far more than float32's rounding
+        (a few units in 1e7 of it), by that expression otherwise."""
+        limit = f32(ARM_LENGTH_M + L)
+        p = raw_pose_of(self.carried)[:3].tolist()
+        b = self._base_raw.numpy()[0, :3].tolist()
+        dist = math.hypot(p[0] - b[0], p[1] - b[1], p[2] - b[2])
+        if abs(dist - limit) > _FAR_MARGIN * limit:
+            return dist > limit
+        exact = torch.linalg.norm(pose_of(self.carried).p - self._base_raw[:, :3], dim=-1)
+        return float(exact) > limit
 
     def _unexpected_contact(self) -> torch.Tensor:
         """(B,) an unexpected contact in the last substep (CPU only: the GPU backend refuses

@@ -17,7 +17,9 @@ depends on the backend ManiSkill resolved (``dynamic_payload``):
 
 With one env on the CPU (``SINGLE_ENV_SHORTCUTS``) the latch and dock masks are first decided as
 Python floats against the float32 tolerances: a step where nothing latches or docks, nearly all,
-builds no mask tensors; the values are those of the tensor code (``tests/test_handling_fast.py``).
+builds no mask tensors; and foot_b's and the module's errors are measured in one batch of tensor
+operations (:meth:`HandlingLatch._errors_single`). The values are those of the tensor code
+(``tests/test_handling_fast.py``, ``tests/test_demo_identity.py``).
 """
 
 from __future__ import annotations
@@ -32,7 +34,6 @@ import torch
 from mani_skill.utils.structs import Pose
 
 from maniskill_recon.sim.fast_reads import pose_of
-from maniskill_recon.sim.structure_env import quat_angle
 
 
 def compose_raw_poses(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -50,6 +51,17 @@ def compose_raw_poses(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         -1,
     )
     return torch.cat([p, q], -1)
+
+
+def quat_angle_to(q1: torch.Tensor, q2: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """:func:`~maniskill_recon.sim.structure_env.quat_angle` of ``q1`` and ``q2``, ``q2`` given as
+    ``(q2, q2[:, :1], q2[:, 1:])`` (views its caller keeps): the same operations in the same
+    order, hence the same float32 values, with fewer tensor operations per control step."""
+    q, w2, u2 = q2
+    u1 = q1[:, 1:]
+    w = torch.abs(torch.sum(q1 * q, dim=-1))
+    v = q1[:, :1] * u2 - w2 * u1 - torch.linalg.cross(u1, u2)
+    return 2.0 * torch.atan2(torch.linalg.norm(v, dim=-1), w)
 
 
 @functools.cache
@@ -110,21 +122,60 @@ class HandlingLatch:
     _step_errors: tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, torch.Tensor]] | None = None
 
     # -- errors -----------------------------------------------------------------------------------
+    def _targets(self) -> tuple[tuple[torch.Tensor, ...], torch.Tensor, tuple[torch.Tensor, ...]]:
+        """What the errors compare with, as views (:func:`quat_angle_to`'s parts of the grasp
+        frames' quaternions, the goal position, the goal quaternion's parts): made once per
+        scene (the tensors are replaced only when the scene is rebuilt; an episode's values
+        are written into them, and show through the views)."""
+        cached = self.__dict__.get("_target_views")
+        if cached is None or cached[0] is not self._grasp_q or cached[1] is not self._goal:
+            grasp, goal = self._grasp_q.view(-1, 4), self._goal[:, 3:]
+            views = ((grasp, grasp[:, :1], grasp[:, 1:]), self._goal[:, :3], (goal, goal[:, :1], goal[:, 1:]))
+            cached = self._target_views = (self._grasp_q, self._goal, views)
+        return cached[2]
+
+    def _errors_single(self) -> tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, torch.Tensor]]:
+        """``(_foot_errors(), _goal_errors())`` of one env, in one batch of tensor operations (the
+        4 roll rows of foot_b's angle and the module's row; the two distance rows): the same
+        values, since every operation is elementwise or a reduction along a row, whatever the
+        number of rows (``tests/test_demo_identity.py``)."""
+        cached = self.__dict__.get("_merged_targets")
+        if cached is None or cached[0] is not self._grasp_q or cached[1] is not self._goal:
+            # the episode's targets side by side (copies: dropped when an episode writes new ones)
+            q = torch.cat([self._grasp_q.view(-1, 4), self._goal[:, 3:]])
+            cached = (
+                self._grasp_q,
+                self._goal,
+                (q, q[:, :1], q[:, 1:]),
+                torch.cat([self._grasp_pos, self._goal[:, :3]]),
+            )
+            self._merged_targets = cached
+        _, _, q_to, p_to = cached
+        foot = self.in_bus(pose_of(self.agent.foot_b))
+        module = self.in_bus(pose_of(self.carried))
+        dist = torch.linalg.norm(torch.cat([foot.p, module.p]) - p_to, dim=-1)
+        angles = quat_angle_to(torch.cat([foot.q.expand(4, 4), module.q]), q_to)
+        angle, roll = angles[:4].reshape(1, 4).min(dim=-1)
+        return (dist[:1], angle, roll), (dist[1:], angles[4:])
+
     def _foot_errors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """foot_b's distance to the grasp face centre, its rotation error to the nearest of the
         4 rolls of the grasp frame, and that roll's index (each ``(B,)``)."""
         foot = self.in_bus(pose_of(self.agent.foot_b))  # the grasp frames are structure frames
         dist = torch.linalg.norm(foot.p - self._grasp_pos, dim=-1)
         b = len(dist)
-        # the angle to each roll's frame (quaternions: no rotation matrices per step)
-        angles = quat_angle(foot.q[:, None].expand(b, 4, 4).reshape(-1, 4), self._grasp_q.reshape(-1, 4))
+        # the angle to each roll's frame (quaternions: no rotation matrices per step); one env's
+        # quaternion is only broadcast to the 4 rows (the values of the copy the reshape makes)
+        q = foot.q.expand(4, 4) if b == 1 else foot.q[:, None].expand(b, 4, 4).reshape(-1, 4)
+        angles = quat_angle_to(q, self._targets()[0])
         angle, roll = angles.reshape(b, 4).min(dim=-1)
         return dist, angle, roll
 
     def _goal_errors(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The carried module's distance and rotation angle to its target (bus frame, ``(B,)``)."""
         pose = self.in_bus(pose_of(self.carried))
-        return torch.linalg.norm(pose.p - self._goal[:, :3], dim=-1), quat_angle(pose.q, self._goal[:, 3:])
+        _, goal_p, goal_q = self._targets()
+        return torch.linalg.norm(pose.p - goal_p, dim=-1), quat_angle_to(pose.q, goal_q)
 
     def _carried_velocity_in_bus(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The carried module's linear and angular velocity relative to the structure (world
@@ -201,16 +252,18 @@ class HandlingLatch:
         self._step_errors = None
         if self.gpu_sim_enabled:
             self.scene._gpu_fetch_all()
-        # one env on the CPU: the masks decided as Python floats first (module docstring)
-        single = self._single_cpu
-        foot_errors = self._foot_errors()
+        # one env on the CPU: the masks decided as Python floats first (module docstring), and
+        # both errors measured at once (_carry moves nothing of a dynamic payload)
+        single = self._single_cpu and self.dynamic_payload
+        goal_errors: tuple[torch.Tensor, torch.Tensor] | None
+        foot_errors, goal_errors = self._errors_single() if single else (self._foot_errors(), None)
         dist, angle, roll = foot_errors
         tol = self.DYNAMIC_LATCH_POS_TOL if self.dynamic_payload else self.LATCH_POS_TOL
-        if single:
-            grasped = bool(self._grasped[0])
-            may_latch = not (grasped or self.free_bus or bool(self._docked[0]))
-            may_latch = may_latch and float(dist[0]) < f32(tol)
-            may_latch = may_latch and float(angle[0]) < f32(self.LATCH_ANGLE_TOL)
+        if single:  # one-element tensors: bool() and float() read them without indexing
+            grasped = bool(self._grasped)
+            may_latch = not (grasped or self.free_bus or bool(self._docked))
+            may_latch = may_latch and float(dist) < f32(tol)
+            may_latch = may_latch and float(angle) < f32(self.LATCH_ANGLE_TOL)
         if not single or may_latch:
             latch = ~self._grasped & ~self._docked & (dist < tol) & (angle < self.LATCH_ANGLE_TOL)
             latch &= not self.free_bus
@@ -220,11 +273,12 @@ class HandlingLatch:
                 self._latch()
             grasped = single and bool(self._grasped[0])
         self._carry()
-        goal_errors: tuple[torch.Tensor, torch.Tensor] | None = self._goal_errors()
+        if goal_errors is None:
+            goal_errors = self._goal_errors()
         pos_err, ang_err = goal_errors
         if single:
-            may_release = grasped and float(pos_err[0]) <= f32(self.SUCCESS_POS_TOL)
-            may_release = may_release and float(ang_err[0]) <= f32(self.SUCCESS_ANGLE_TOL)
+            may_release = grasped and float(pos_err) <= f32(self.SUCCESS_POS_TOL)
+            may_release = may_release and float(ang_err) <= f32(self.SUCCESS_ANGLE_TOL)
         if not single or may_release:
             release = self._grasped & (pos_err <= self.SUCCESS_POS_TOL) & (ang_err <= self.SUCCESS_ANGLE_TOL)
             if self.dynamic_payload and bool(release.any()):

@@ -11,8 +11,25 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import sapien
 import torch
+
+from maniskill_recon.sim.fast_reads import FlatState, sim_state_row
+
+#: The leaves of the task state (:meth:`LatchState._task_state`), in its order, and their widths.
+_TASK_LAYOUT = tuple(
+    ("task", key, width)
+    for key, width in (
+        ("carried_index", 1),
+        ("is_grasped", 1),
+        ("is_docked", 1),
+        ("roll", 1),
+        ("dock_pos_error", 1),
+        ("dock_angle_error", 1),
+        ("latch", 7),
+    )
+)
 
 
 class LatchState:
@@ -20,6 +37,8 @@ class LatchState:
 
     carried_index: int
     carried: Any
+    scene: Any
+    agent: Any
     dynamic_payload: bool
     free_bus: bool
     num_envs: int
@@ -88,6 +107,25 @@ class LatchState:
         state = super().get_state_dict()
         state["task"] = self._task_state()
         return state
+
+    def flat_state_dict(self) -> FlatState | None:
+        """:meth:`get_state_dict` as one float32 row (the same values, read without tensors: what
+        the demonstration recorder keeps per step) on the CPU backend with one env and no
+        controller state; None otherwise."""
+        sim = sim_state_row(self.scene)
+        if sim is None or len(self.agent.get_controller_state()) > 0:
+            return None
+        task = np.empty((1, 13), dtype=np.float32)  # the float32 values of _task_state's tensors
+        task[0, 0] = self.carried_index
+        for k, x in enumerate(
+            (self._grasped, self._docked, self._roll, self._dock_pos_err, self._dock_ang_err)
+        ):
+            task[0, 1 + k] = x.numpy()[0]
+        task[0, 6:] = self._latch_pose.numpy()[0]
+        cached = self.__dict__.get("_flat_layout")
+        if cached is None or cached[0] is not sim.layout:
+            cached = self.__dict__["_flat_layout"] = (sim.layout, sim.layout + _TASK_LAYOUT)
+        return FlatState(cached[1], np.concatenate([sim.row, task], axis=1))
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None) -> None:
         self._step_errors = None  # what the last control step measured is no longer the state

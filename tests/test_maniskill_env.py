@@ -101,6 +101,24 @@ def test_task_specs_name_sources_and_bad_ones_are_refused() -> None:
         task_source("no-such-task")
 
 
+def test_no_episode_is_a_move_that_leaves_its_module_as_it_is() -> None:
+    """legal_moves holds the in-place move to a module's own orientation (a no-op); the sampler
+    skips it. Seeds 17 and 22 of default16 drew one (an episode without a carry) before."""
+    from maniskill_recon.model import Move
+    from maniskill_recon.sim.randomization import HandlingSampler, is_no_op, task_source
+
+    config = default_task().initial
+    noop = [m for m in config.legal_moves() if is_no_op(config, m)]
+    assert noop  # the positive control: such moves exist ...
+    m = noop[0]
+    turned = Move.make(m.module, m.onto, m.face, (config.orientations[config.ids.index(m.module)] + 1) % 24)
+    assert not is_no_op(config, turned)  # ... and turning the module in place is a move
+    sampler = HandlingSampler(task_source(None))
+    for seed in (17, 22):
+        task, setup = sampler.sample(np.random.default_rng(seed))
+        assert not is_no_op(task.initial, setup.move)
+
+
 def test_a_partial_reset_draws_a_move_of_the_loaded_scene(env: gym.Env) -> None:
     sampler = env.unwrapped.sampler  # what a reset with options["env_idx"] asks of it
     task, first = sampler.sample(np.random.default_rng(0))

@@ -36,6 +36,7 @@ from maniskill_recon.model import Configuration, Move, Task
 from maniskill_recon.model.errors import ReconError
 from maniskill_recon.model.files import load_task, task_from_dict
 from maniskill_recon.model.generators import random_task
+from maniskill_recon.model.orientation import orientation_from_faces
 from maniskill_recon.motion import chain_collides
 from maniskill_recon.motion.handling import HandlingSetup, L
 from maniskill_recon.motion.oracle import ORACLE
@@ -192,6 +193,8 @@ class HandlingSampler:
             if module is not None:
                 moves = [m for m in moves if m.module == module]
             for k in rng.permutation(len(moves)).tolist():
+                if is_no_op(config, moves[k]):
+                    continue  # docked where it is, as it is: a "carry" without a carry
                 first = self.first(config, moves[k])
                 if first is None:
                     continue
@@ -205,6 +208,15 @@ class HandlingSampler:
             if task is not None:
                 break
         raise ReconError("no executable move on the structures of this task source")
+
+
+def is_no_op(config: Configuration, move: Move) -> bool:
+    """Whether ``move`` leaves its module in its cell with its orientation (legal, and in
+    :meth:`~maniskill_recon.model.spacecraft.Configuration.legal_moves`, but nothing to carry)."""
+    i = config.ids.index(move.module)
+    return config.destination(move) == config.cells[i] and (
+        orientation_from_faces(move.faces) == config.orientations[i]
+    )
 
 
 def dock_on(

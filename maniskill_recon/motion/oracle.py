@@ -27,7 +27,10 @@ every path with that line (:func:`~maniskill_recon.motion.path_tests._lines_part
 one module from one base share their retreat. The answers are plan_handling's on the same
 geometry: ``tests/test_oracle.py`` compares both on random (configuration, move, base) triples;
 frames differ by a lattice isometry, so distances agree to rounding (1e-15 m), far below any
-threshold's resolution.
+threshold's resolution. Both share one blind spot: where a line starts with the arm stretched (q3 =
+0, exact on the lattice: A2 + A3 = 3 L), its two elbow branches are equally near and the last bit of
+the CPU's trigonometry picks one, so an answer can differ between machines (on one machine the two
+agree, whatever the memo has seen: ``tests/test_oracle_history.py``).
 """
 
 from __future__ import annotations
@@ -229,7 +232,9 @@ class CarryOracle:
         keys = np.rint(
             np.concatenate([T_pick[:, :, 0, :3, :], T_place[:, :, 0, :3, :]], axis=-2) * _KEY_SCALE
         )
-        keys = keys.astype(np.int8).reshape(len(bases) * G, -1)
+        # 24 entries a key (the 3x4 of both poses): -1 cannot be inferred when no grasp face is
+        # free (G = 0), where plan_handling has no candidate and refuses the move
+        keys = keys.astype(np.int8).reshape(len(bases) * G, 24)
         # foot_b never gets farther from foot_a than the chain is long: no IK beyond (no branches)
         reach = ARM_LENGTH_M + 1e-6
         near = (np.linalg.norm(T_pick[:, :, 0, :3, 3], axis=-1) <= reach) & (

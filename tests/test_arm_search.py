@@ -215,6 +215,8 @@ def test_small_tasks_quick_plan_is_proven_optimal_by_the_exact_search(monkeypatc
     assert res.plan is not None and res.optimal and check_plan(SWAP3, res.plan).ok
     assert res.info["method"] == "astar" and res.info["quick_expanded"] > 0
     assert res.lower_bound == len(res.plan.moves)
+    # a solved task is never reported impossible (the proof's exhausted queue is not "no plan")
+    assert "exhausted" not in res.info and "stopped" not in res.info
     assert _replay(SWAP3, res.plan.moves) == res.info["walking_steps"]
 
 

@@ -161,9 +161,12 @@ def _small_search(
     if goal is not None or qgoal is None:
         return exact, goal, {**info, **counts}, goal is not None
     proven = bool(info.get("exhausted"))  # no plan of the move model has fewer carries
-    info = {k: v for k, v in info.items() if k not in ("exhausted", "stopped")}
-    info["expanded"] = qinfo["expanded"] + info["expanded"]
-    return quick, qgoal, {**info, **counts}, proven
+    # a plan was found: "exhausted" (no plan exists) and "stopped" describe the exact A* alone
+    merged = {**info, **counts, "exact_exhausted": proven}
+    for key in ("exhausted", "stopped"):
+        merged.pop(key, None)
+    merged["expanded"] = qinfo["expanded"] + info["expanded"]
+    return quick, qgoal, merged, proven
 
 
 def _search(

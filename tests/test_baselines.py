@@ -181,8 +181,9 @@ def test_ppo_from_il_keeps_success_and_is_deterministic(il_run: dict, tmp_path: 
 
 
 def test_ppo_improves_a_weak_il_init(tmp_path: Path) -> None:
-    """From a barely trained BC policy (2 Adam steps, ~46% greedy success), 6k env steps of PPO reach
-    >= 75% (seeded and deterministic on CPU: 0.84 when written)."""
+    """From a barely trained BC policy (2 Adam steps, ~46% greedy success), 12k env steps of PPO reach
+    >= 75% (seeded and deterministic on one CPU: 1.0 on an AMD EPYC; with 6k steps 0.84 on an Intel
+    Xeon but 0.46 on the AMD, whose float rounding takes another path: that budget was on the edge)."""
     weak = il.main(
         il.Args(
             run_dir=str(tmp_path / "il"),
@@ -202,8 +203,8 @@ def test_ppo_improves_a_weak_il_init(tmp_path: Path) -> None:
         ppo_args(
             tmp_path / "ppo",
             init=str(tmp_path / "il" / "policy.safetensors"),
-            total_steps=6144,
-            eval_interval=6144,
+            total_steps=12288,
+            eval_interval=12288,
             learning_rate=1e-3,
         )
     )

@@ -31,7 +31,7 @@ from maniskill_recon.render.recorder import Recorder
 from maniskill_recon.sim.bus import BusTracker
 from maniskill_recon.sim.fast_reads import MatrixMemo, pose_of, raw_pose_of
 from maniskill_recon.sim.fine_align import align as fine_align
-from maniskill_recon.sim.fine_align import estimated_pose, latched_in_foot
+from maniskill_recon.sim.fine_align import estimated_pose, join_tracks, latched_in_foot
 from maniskill_recon.sim.handling_env import SpacecraftHandlingEnv
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
 
@@ -409,10 +409,8 @@ def _cell_of(config: Configuration, module: int) -> tuple[tuple[int, int, int], 
 
 def _joined(first: dict[str, Any], second: dict[str, Any]) -> dict[str, Any]:
     """One carry's measurements from its two episodes on a free bus (the second's end state)."""
-    out = dict(second)
-    for k in ("sim_time_s", "foot_b_path_m", "joint_travel_rad", "unexpected_contact_steps"):
-        out[k] = first[k] + second[k]
-    for k in (
+    summed = ("sim_time_s", "foot_b_path_m", "joint_travel_rad", "unexpected_contact_steps")
+    maxed = (
         "max_tracking_error_rad",
         "max_path_deviation_mm",
         "momentum_drift",
@@ -420,12 +418,8 @@ def _joined(first: dict[str, Any], second: dict[str, Any]) -> dict[str, Any]:
         "peak_link_momentum",
         "peak_body_momentum",
         "body_momentum_ratio",
-    ):
-        out[k] = max(first[k], second[k])
-    out["contacts"] = contacts.merge([first["contacts"], second["contacts"]])
-    if "latch_error" in first:
-        out["latch_error"] = first["latch_error"]
-    return out
+    )
+    return join_tracks(first, second, summed, maxed, ("latch_error",))
 
 
 def swing_runner(

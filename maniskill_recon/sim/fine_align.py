@@ -87,17 +87,31 @@ def correction_targets(
     return np.vstack([np.hstack([qs, qd]), hold])
 
 
+def join_tracks(
+    first: dict[str, Any],
+    second: dict[str, Any],
+    summed: tuple[str, ...],
+    maxed: tuple[str, ...],
+    kept: tuple[str, ...],
+) -> dict[str, Any]:
+    """One result from two tracked motions in a row: ``second``'s (its end state), the ``summed``
+    keys added, the ``maxed`` ones their maximum, the contacts merged, and the ``kept`` keys of
+    ``first`` where it has them (what happened first)."""
+    out = dict(second)
+    for k in summed:
+        out[k] = first[k] + second[k]
+    for k in maxed:
+        out[k] = max(first[k], second[k])
+    out["contacts"] = contacts.merge([first["contacts"], second["contacts"]])
+    out.update({k: first[k] for k in kept if k in first})
+    return out
+
+
 def _merged(first: dict[str, Any], more: dict[str, Any]) -> dict[str, Any]:
     """One carry's tracking measurements from its script (``first``) and a correction after it."""
-    out = dict(more)
-    for k in ("steps", "sim_time_s", "foot_b_path_m", "joint_travel_rad", "unexpected_contact_steps"):
-        out[k] = first[k] + more[k]
-    for k in ("max_tracking_error_rad", "max_path_deviation_mm"):
-        out[k] = max(first[k], more[k])
-    out["contacts"] = contacts.merge([first["contacts"], more["contacts"]])
-    if "first_unexpected_contact" in first:
-        out["first_unexpected_contact"] = first["first_unexpected_contact"]
-    return out
+    summed = ("steps", "sim_time_s", "foot_b_path_m", "joint_travel_rad", "unexpected_contact_steps")
+    maxed = ("max_tracking_error_rad", "max_path_deviation_mm")
+    return join_tracks(first, more, summed, maxed, ("first_unexpected_contact",))
 
 
 def align(

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch, ik, ik_batch
+from maniskill_recon.motion import trajectory
 from maniskill_recon.motion.collision import point_box_distance, segment_box_distance
 from maniskill_recon.motion.surface_map import (
     _FOOT_B_AXIS,
@@ -19,7 +20,14 @@ from maniskill_recon.motion.surface_map import (
     L,
     foot_b_clearance,
 )
-from maniskill_recon.motion.trajectory import _at_roll_stops, _singular, cartesian_line, solve_poses
+from maniskill_recon.motion.trajectory import (
+    TIE_RAD,
+    _at_roll_stops,
+    _singular,
+    cartesian_line,
+    nearest_slot,
+    solve_poses,
+)
 from maniskill_recon.motion.walking import lift
 
 LIMITS = np.asarray(JOINT_LIMITS_RAD)
@@ -27,7 +35,7 @@ LIMITS = np.asarray(JOINT_LIMITS_RAD)
 
 def one_by_one(P: np.ndarray, q_ref: np.ndarray, refs: np.ndarray | None, roll_stops: bool) -> np.ndarray:
     """The rule: IK of each pose (the batch's solutions; a singular pose's from the reference),
-    the solution nearest the previous one (or ``refs[k]``)."""
+    the solution nearest the previous one (or ``refs[k]``; a tie to the first in IK's order)."""
     prev, out = np.asarray(q_ref, dtype=float), np.empty((len(P), 5))
     sols, valid = ik_batch(P)
     singular = _singular(P)
@@ -38,7 +46,7 @@ def one_by_one(P: np.ndarray, q_ref: np.ndarray, refs: np.ndarray | None, roll_s
             raise ValueError(f"pose unreachable at step {k}")
         if roll_stops:
             cand = _at_roll_stops(cand, ref)
-        prev = out[k] = cand[int(np.argmin(np.linalg.norm(cand - ref, axis=1)))]
+        prev = out[k] = cand[int(nearest_slot(np.linalg.norm(cand - ref, axis=1)))]
     return out
 
 
@@ -61,6 +69,46 @@ def test_batched_choice_equals_one_by_one(seed: int, n: int, stop: bool, roll_st
     assert np.array_equal(
         solve_poses(P, q0, refs=refs, roll_stops=roll_stops), one_by_one(P, q0, refs, roll_stops)
     )
+
+
+def test_nearest_slot_breaks_ties_by_ik_order_not_by_rounding() -> None:
+    d = np.array([[0.7, 0.3 + 1e-12, 0.3, np.inf], [np.inf, 0.5, 0.5 - 2 * TIE_RAD, 0.1 + 1e-9]])
+    assert np.argmin(d, axis=1).tolist() == [2, 3]  # the positive control: the last bit decides
+    assert nearest_slot(d, axis=1).tolist() == [1, 3]  # a tie goes to the first; a real gap still wins
+    assert nearest_slot(d.T, axis=0).tolist() == [1, 3]
+    assert int(nearest_slot(np.full(3, np.inf))) == 0  # nothing valid: as argmin
+
+
+def test_the_stretched_elbow_tie_is_decided_the_same_on_every_machine(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """default16's fifth carry: a line from the stretched arm (q3 = 0) leaves it on both elbow
+    branches equally near. IK's last bits differ between CPUs; nudging the start's solutions by
+    1e-13 rad either way (that size) flips which elbow is nearer by a hair, and the branch taken
+    must not follow it (the positive control: without the tie rule, it does)."""
+    T2 = np.array([[-1.0, 0, 0, 2 * L], [0, -1, 0, L], [0, 0, 1, 2 * L], [0, 0, 0, 1]])
+    P = np.array([T2.copy() for _ in range(10)])
+    P[:, 2, 3] -= np.linspace(0.0, 1.0, 10) * L
+    q2 = ik(T2)[0]
+    assert q2[2] == 0.0
+
+    def elbows(tie: float) -> set[bool]:
+        monkeypatch.setattr(trajectory, "TIE_RAD", tie)
+        out = set()
+        for nudge in (-1e-13, 1e-13):
+
+            def nudged(T: np.ndarray, nudge: float = nudge) -> tuple[np.ndarray, np.ndarray]:
+                sols, valid = ik_batch(T)
+                sols = sols.copy()
+                sols[0, :, 1] += nudge  # the start's solutions, a hair along j2
+                return sols, valid
+
+            monkeypatch.setattr(trajectory, "ik_batch", nudged)
+            out.add(bool(solve_poses(P, q2)[-1][2] > 0))
+        return out
+
+    assert elbows(0.0) == {True, False}  # argmin alone: the last bit picks the elbow
+    assert len(elbows(TIE_RAD)) == 1
 
 
 def test_singular_poses_are_solved_from_the_reference() -> None:

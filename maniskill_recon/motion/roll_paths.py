@@ -17,7 +17,7 @@ import numpy as np
 
 from maniskill_recon.kinematics import ik_batch
 from maniskill_recon.motion.handling import L, _paths, _travel, swing_samples
-from maniskill_recon.motion.trajectory import HandlingPath, _singular, translated
+from maniskill_recon.motion.trajectory import HandlingPath, _singular, nearest_slot, translated
 
 #: Samples of each line (handling_path's ``n_line``).
 N_LINE = 10
@@ -40,7 +40,7 @@ class _Line:
         self.sols = sols
         self.valid = valid
         d = np.linalg.norm(sols[1:, :, None, :] - sols[:-1, None, :, :], axis=-1)
-        self.chain = np.argmin(np.where(valid[1:, :, None], d, np.inf), axis=1).tolist()
+        self.chain = nearest_slot(np.where(valid[1:, :, None], d, np.inf), axis=1).tolist()
         self.has = valid.any(axis=1).tolist()
 
     def follow(self, q_ref: np.ndarray) -> np.ndarray | None:
@@ -48,7 +48,7 @@ class _Line:
         if not all(self.has):
             return None
         cand = self.sols[0][self.valid[0]]
-        slot = int(np.argmin(np.linalg.norm(cand - q_ref, axis=1)))
+        slot = int(nearest_slot(np.linalg.norm(cand - q_ref, axis=1)))
         out = np.empty((N_LINE, 5))
         out[0] = self.sols[0, slot]
         for k in range(1, N_LINE):
@@ -93,7 +93,7 @@ def roll_paths(T_pick: np.ndarray, T_place: np.ndarray) -> list[list[tuple[float
             retreat = retreat_line.follow(q0)
             if retreat is None or not target_ok:
                 continue
-            q2 = target[int(np.argmin(np.linalg.norm(target - retreat[-1], axis=1)))]
+            q2 = target[int(nearest_slot(np.linalg.norm(target - retreat[-1], axis=1)))]
             dock = dock_line.follow(q2)
             if dock is None:
                 continue

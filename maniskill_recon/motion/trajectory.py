@@ -150,6 +150,17 @@ def interpolate_pose(T0: np.ndarray, T1: np.ndarray, s: float) -> np.ndarray:
     return T
 
 
+#: Two IK slots whose joint distances to the reference differ by less than this are a tie (the
+#: stretched arm, q3 = 0, leaves a lattice pose on both elbow branches equally near): the first
+#: slot in ik's order wins, not the last bit of the trigonometry (which differs between CPUs).
+TIE_RAD = 1e-6
+
+
+def nearest_slot(d: np.ndarray, axis: int = -1) -> np.ndarray:
+    """``argmin(d, axis)``, ties within :data:`TIE_RAD` to the lowest index (``inf``: invalid)."""
+    return np.argmax(d <= d.min(axis=axis, keepdims=True) + TIE_RAD, axis=axis)
+
+
 def _singular(T: np.ndarray) -> np.ndarray:
     """``(B,)`` whether j1 is free at the poses ``T`` (``(B, 4, 4)``): the wrist centre and
     foot_b's axis both on foot_a's axis, where IK takes j1 from the reference posture."""
@@ -192,10 +203,10 @@ def solve_poses(
         plain &= ~near_stop.any(axis=(1, 2))
     if refs is not None:
         d = np.linalg.norm(sols - np.asarray(refs, dtype=float)[:, None, :], axis=-1)
-        ref_choice = np.argmin(np.where(valid, d, np.inf), axis=1).tolist()
+        ref_choice = nearest_slot(np.where(valid, d, np.inf), axis=1).tolist()
     elif n > 1:
         d = np.linalg.norm(sols[1:, :, None, :] - sols[:-1, None, :, :], axis=-1)  # (n-1, i at k, j at k-1)
-        chain = np.argmin(np.where(valid[1:, :, None], d, np.inf), axis=1).tolist()
+        chain = nearest_slot(np.where(valid[1:, :, None], d, np.inf), axis=1).tolist()
     has = valid.any(axis=1).tolist()
     plain_l = plain.tolist()
     slot: int | None = None  # the slot taken at the step before, when it was plain
@@ -209,7 +220,7 @@ def solve_poses(
                 slot = chain[k - 1][slot]
             else:
                 cand = sols[k][valid[k]]
-                slot = int(np.argmin(np.linalg.norm(cand - prev, axis=1)))
+                slot = int(nearest_slot(np.linalg.norm(cand - prev, axis=1)))
             prev = out[k] = sols[k, slot]
             continue
         slot = None
@@ -219,7 +230,7 @@ def solve_poses(
             raise ValueError(f"{what} unreachable at step {k}")
         if roll_stops:
             cand = _at_roll_stops(cand, ref)
-        prev = out[k] = cand[int(np.argmin(np.linalg.norm(cand - ref, axis=1)))]
+        prev = out[k] = cand[int(nearest_slot(np.linalg.norm(cand - ref, axis=1)))]
     return out
 
 

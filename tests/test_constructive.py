@@ -15,7 +15,7 @@ from maniskill_recon.model.spacecraft import Configuration
 from maniskill_recon.model.task import Task
 from maniskill_recon.planners import plan
 from maniskill_recon.planners.base import Deadline
-from maniskill_recon.planners.constructive import build
+from maniskill_recon.planners.constructive import FALLBACK_MAX_MODULES, build
 
 TYPE_SETS = {
     "five": None,  # the default five types
@@ -53,6 +53,20 @@ def test_plans_pass_the_reference_checker(kind, types, n, seed, null_p):
     assert verdict.ok, verdict.message
     assert len(result.plan.moves) >= task.lower_bound()
     assert result.optimal == (len(result.plan.moves) == task.lower_bound())
+
+
+def test_a_dead_end_above_the_fallback_size_starts_again_with_the_next_seed():
+    """A 160-module reshape whose build with seed 6 ends in a dead end the repair cannot resolve
+    (found by the property test above; too large for the greedy fallback)."""
+    task = make_task("reshape", "many", 160, 160, 0.0)
+    b = build(task, Deadline(60), 6)
+    assert b.unsatisfied > 0 and b.n > FALLBACK_MAX_MODULES  # the positive control: a dead end
+    result = plan(task, "constructive", time_limit=60, seed=6)
+    assert result.solved and result.info["restarts"] >= 1
+    assert check_plan(task, result.plan).ok
+    first = plan(task, "constructive", time_limit=60, seed=5)  # a build that succeeds: no restart
+    assert first.solved and first.info["restarts"] == 0
+    assert first.plan.moves == build(task, Deadline(60), 5).moves
 
 
 @pytest.mark.parametrize("n", [400, 1200])

@@ -24,8 +24,8 @@ _C13 = Configuration(
     ),
     (0, 18, 12, 4, 16, 0, 10, 13, 9, 16, 5, 13, 17, 18, 3, 22),
 )  # fmt: skip
-#: the plan's carries 13..15, then carry 16: the check the leaderboard's machine answered yes, a
-#: replay here no (a tie of the stretched arm's elbow branches, decided by the CPU's last bit)
+#: the plan's carries 13..15, then carry 16: a check that one machine answered yes and another no
+#: before a tie of the stretched arm's elbow branches went to the first in IK's order
 _NEXT = (
     Move(9, 11, 1, ("+z", "+y", "-z", "-y", "-x", "+x")),
     Move(15, 3, 2, ("+z", "+x", "-z", "-x", "+y", "-y")),

@@ -27,10 +27,11 @@ every path with that line (:func:`~maniskill_recon.motion.path_tests._lines_part
 one module from one base share their retreat. The answers are plan_handling's on the same
 geometry: ``tests/test_oracle.py`` compares both on random (configuration, move, base) triples;
 frames differ by a lattice isometry, so distances agree to rounding (1e-15 m), far below any
-threshold's resolution. Both share one blind spot: where a line starts with the arm stretched (q3 =
-0, exact on the lattice: A2 + A3 = 3 L), its two elbow branches are equally near and the last bit of
-the CPU's trigonometry picks one, so an answer can differ between machines (on one machine the two
-agree, whatever the memo has seen: ``tests/test_oracle_history.py``).
+threshold's resolution. Where a line starts with the arm stretched (q3 = 0, exact on the lattice:
+A2 + A3 = 3 L), its two elbow branches are equally near; both checks take the first in IK's order
+(:func:`~maniskill_recon.motion.trajectory.nearest_slot`), not the one the CPU's last bit favours,
+so an answer is the same on every machine (and whatever the memo has seen:
+``tests/test_oracle_history.py``).
 """
 
 from __future__ import annotations

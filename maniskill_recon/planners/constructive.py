@@ -40,6 +40,9 @@ SUPPORTED, LOOSE = 0, 1
 MAX_REPAIRS = 16
 #: dead ends on tasks up to this size that the repair cannot resolve go to the complete greedy search
 FALLBACK_MAX_MODULES = 128
+#: dead ends on larger tasks: builds started again with the next seeds (other tie-breaks of the
+#: ranking), while time is left; the first build that reaches the target is the plan
+MAX_RESTARTS = 8
 #: A step: (module position, destination key, orientation).
 Step = tuple[int, int, int]
 
@@ -331,13 +334,19 @@ def constructive(task: Task, time_limit: float | None = None, seed: int = 0) -> 
     """``constructive``: each misplaced module moved about once; thousands of modules in seconds.
 
     A dead end the local repair cannot resolve is handed, on tasks of at most
-    ``FALLBACK_MAX_MODULES`` modules, to the complete ``greedy`` search from where it stands.
+    ``FALLBACK_MAX_MODULES`` modules, to the complete ``greedy`` search from where it stands; on
+    larger tasks the build starts again from the initial configuration with the next seed, at most
+    ``MAX_RESTARTS`` times (``restarts`` in the info; a build that succeeds first is unchanged).
     """
     deadline = Deadline(time_limit)
     b = build(task, deadline, seed)
     lb = task.lower_bound()
+    restarts = 0
+    while b.unsatisfied and b.n > FALLBACK_MAX_MODULES and restarts < MAX_RESTARTS and not deadline.expired():
+        restarts += 1
+        b = build(task, deadline, seed + restarts)
     moves = list(b.moves)
-    info: dict = {"repairs": b.repairs, "searches": b.conn.searches, "fallback": False}
+    info: dict = {"repairs": b.repairs, "searches": b.conn.searches, "fallback": False, "restarts": restarts}
     if b.unsatisfied and b.n <= FALLBACK_MAX_MODULES and not deadline.expired():
         from maniskill_recon.planners.greedy import greedy
 

@@ -109,8 +109,10 @@ def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return math.degrees(2.0 * math.asin(min(1.0, d / math.sqrt(8.0))))
 
 
-class _TimeLimit(Exception):
-    """Raised by the alarm of ``execute_plan(time_limit=...)`` inside a move."""
+class _TimeLimit(BaseException):
+    """Raised by the alarm of ``execute_plan(time_limit=...)`` inside a move. Not an ``Exception``:
+    the alarm fires wherever the move is, and library code that turns any ``Exception`` into its
+    own error (numpy's ``norm`` does, for its ``axis`` argument) would hide it."""
 
 
 def _raise_time_limit(signum: int, frame: Any) -> None:

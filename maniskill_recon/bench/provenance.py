@@ -15,9 +15,31 @@ from typing import Any
 
 from maniskill_recon.model.files import write_json_atomic, write_text_atomic
 
+#: Tracked files that benchmarks write and no code reads: a table written earlier in the same
+#: checkout (``recon bench all`` runs suite after suite) does not make the next one's code dirty.
+#: The demo's cached plans (``leaderboard/videos/*.plan.json``) are read, so they count.
+OUTPUT_DIR = "leaderboard/"
+READ_OUTPUT_SUFFIX = ".plan.json"
+
+
+def is_output(path: str) -> bool:
+    """Whether a repository path is a benchmark output that no code reads (see :data:`OUTPUT_DIR`)."""
+    return path.startswith(OUTPUT_DIR) and not path.endswith(READ_OUTPUT_SUFFIX)
+
+
+def dirty_paths(porcelain: str) -> list[str]:
+    """The changed tracked paths of ``git status --porcelain`` output that make a tree dirty: every
+    one but the benchmark outputs (a rename counts by both its names)."""
+    paths = []
+    for line in porcelain.splitlines():
+        if len(line) > 3:
+            paths += [p.strip().strip('"') for p in line[3:].split(" -> ")]
+    return [p for p in paths if not is_output(p)]
+
 
 def git_commit() -> str:
-    """HEAD's hash, with ``+dirty`` when tracked files differ from it."""
+    """HEAD's hash, with ``+dirty`` when tracked files other than benchmark outputs
+    (:func:`is_output`) differ from it."""
     root = Path(__file__).resolve().parents[2]
     try:
         head = subprocess.run(
@@ -32,7 +54,7 @@ def git_commit() -> str:
         )
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    return head.stdout.strip() + ("+dirty" if dirty_paths(dirty.stdout) else "")
 
 
 def machine() -> str:

@@ -33,3 +33,25 @@ def test_the_beams_plan_reaches_the_target_and_the_arm_can_carry_it_out() -> Non
 def test_a_beam_without_states_is_refused() -> None:
     with pytest.raises(ValueError, match="at least 1"):
         policy_arm_beam(bundled_task("example-L4"), load_policy("il_a3c"), "b", width=0)
+
+
+def test_each_state_is_evaluated_once_even_when_every_action_is_tried(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With one candidate per state the policy's best move is often not executable, and the depth is
+    searched again over every legal action: from the same evaluation of each state (the positive
+    control: evaluating a beam state again passes the same configuration object twice; equal
+    configurations of other states, e.g. at another arm base, are other objects)."""
+    import maniskill_recon.planners.policy_arm_beam as mod
+
+    seen: list[object] = []
+    real = mod._obs
+
+    def recording(task, config):  # noqa: ANN001, ANN202
+        seen.append(config)
+        return real(task, config)
+
+    monkeypatch.setattr(mod, "_obs", recording)
+    res = policy_arm_beam(bundled_task("line6"), load_policy("il_a3c"), "b", time_limit=60, candidates=1)
+    assert res.plan is not None
+    assert len(seen) == res.expanded == len({id(c) for c in seen})

@@ -66,11 +66,15 @@ def policy_arm_beam(
     with torch.no_grad():
         for _ in range(4 * len(task.initial)):
             kids: list[tuple[int, float, Configuration, int | None, list[Move]]] = []
+            # each state's policy once per depth, also for the second pass
+            logps: list[torch.Tensor] = []
             # every legal action when the policy's best ones gave the whole depth no child
             for tried in (candidates, None):
-                for score, config, base, moves in beam:
-                    expanded += 1
-                    logp = model.policy_logits(_obs(task, config))[0].log_softmax(-1)
+                for k, (score, config, base, moves) in enumerate(beam):
+                    if k == len(logps):
+                        expanded += 1
+                        logps.append(model.policy_logits(_obs(task, config))[0].log_softmax(-1))
+                    logp = logps[k]
                     legal = int(torch.isfinite(logp).sum())
                     order = torch.argsort(logp, descending=True)[: min(legal, tried or legal)]
                     found = 0

@@ -62,9 +62,12 @@ def test_example_l4_plan_is_executable() -> None:
 
 def test_default_task_prefix_needs_a_relay_and_is_executable() -> None:
     """Target: the default task after the first 3 moves of a lattice plan whose 2nd move no single
-    base face serves; the arm-aware plan gets there with executable moves only (a relay)."""
+    base face serves; the arm-aware plan gets there with executable moves only (a relay).
+
+    The lattice plan is greedy's with no time limit (seconds here): ``best`` under a time limit gave
+    no plan on a loaded machine."""
     task = default_task()
-    moves = plan(task, "best", time_limit=5.0).plan.moves[:3]
+    moves = plan(task, "greedy").plan.moves[:3]
     config = task.initial
     for m in moves:
         config = config.apply(m)

@@ -10,10 +10,14 @@
    must be identical. Envs that finish are re-synchronised from the CPU (each device draws its own
    next scramble). Env-steps/s of both are printed.
 2. **SpacecraftHandling-v1** on ``physx_cuda`` at 64 and 1,024 parallel envs (``--device cpu``:
-   ``physx_cpu`` with 1 env): the scripted carry of every env's episode (``pd_joint_pos``, no start
-   noise); every env must dock (success), and a few of them are rerun as fixed episodes on
-   ``physx_cpu`` (the same task and setup): both must succeed, at success steps within
-   ``--step-tol`` and docking errors within ``--pos-tol-mm`` / ``--angle-tol-deg`` of each other.
+   ``physx_cpu`` with 1 env) with the dynamic payload of ``latch="scene"`` (every body and both
+   latch drives of every env made before GPU initialisation, the latches switched by their
+   stiffness and target: :mod:`maniskill_recon.sim.handling_latch`): the scripted carry of every
+   env's episode (``pd_joint_pos``, no start noise); every env must dock (success: a latch that
+   did not switch leaves the module in its cell, or behind), and a few of them are rerun as fixed
+   episodes on ``physx_cpu`` with the same latch (the same task and setup): both must succeed, at success
+   steps within ``--step-tol`` and docking errors within ``--pos-tol-mm`` / ``--angle-tol-deg`` of
+   each other.
 
 One ``[ok]`` / ``[FAIL]`` line per check; exit 0 when all pass, 1 when one fails, 2 on bad input or
 ``--device cuda`` without a CUDA device (one line). ``--json PATH`` writes the measurements.
@@ -187,6 +191,7 @@ def _make_handling(backend: str, n: int, **kwargs: Any) -> Any:
         obs_mode="state",
         control_mode="pd_joint_pos",
         robot_init_qpos_noise=0.0,  # the CPU rerun starts where the device's env starts
+        latch="scene",
         **kwargs,
     )
 

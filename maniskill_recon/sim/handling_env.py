@@ -36,7 +36,10 @@ from maniskill_recon.sim.handling_state import LatchState
 from maniskill_recon.sim.randomization import HandlingSampler, TaskSpec, task_source
 from maniskill_recon.sim.structure_env import SpacecraftStructureEnv, module_under_face, raw_pose
 
-__all__ = ["SpacecraftHandlingEnv", "compose_raw_poses"]
+__all__ = ["LATCH_MODES", "SpacecraftHandlingEnv", "compose_raw_poses"]
+
+#: The ``latch`` options (:mod:`.handling_latch`).
+LATCH_MODES = ("auto", "grasp", "scene", "kinematic")
 
 
 class SpacecraftHandlingEnv(LatchState, HandlingLatch, HandlingFail, HandlingEpisode, SpacecraftStructureEnv):
@@ -50,9 +53,12 @@ class SpacecraftHandlingEnv(LatchState, HandlingLatch, HandlingFail, HandlingEpi
     ``DYNAMIC_LATCH_POS_TOL`` / ``LATCH_ANGLE_TOL``, any of its 4 rolls); then foot_b latches it
     and the arm's PD controllers carry it; once it rests within the success tolerance of its
     target, the docking error is recorded (``dock_pos_error`` / ``dock_angle_error``) and it is
-    fixed to the structure again (:mod:`.handling_latch`: on the CPU a dynamic body of its type's
-    mass, ``assets/modules/module_masses.json``, held by a stiff drive and fixed where it rests;
-    on ``physx_cuda`` attached kinematically and snapped onto its target). Its collision box is
+    fixed to the structure again where it rests (:mod:`.handling_latch`: a dynamic body of its
+    type's mass, ``assets/modules/module_masses.json``, held by a stiff drive; ``latch``:
+    ``"grasp"``, the CPU's default, creates the drive at the grasp and makes the module kinematic
+    at the dock; ``"scene"``, ``physx_cuda``'s, switches two drives made with the scene, foot_b's
+    and the structure's; ``"kinematic"``, opt-in, attaches it kinematically and snaps it onto its
+    target). Its collision box is
     ``CARRIED_SHAPE_INSET_M`` smaller than the lattice cube and frictionless (play between flush
     neighbours). Collision groups: ``SpacecraftStructureEnv``. ``env.unwrapped.scripted_actions()``
     is the scripted solution of the episode (the handling path of ``env.unwrapped.setup``, in the
@@ -81,13 +87,14 @@ class SpacecraftHandlingEnv(LatchState, HandlingLatch, HandlingFail, HandlingEpi
     **Backends:** ``sim_backend="physx_cpu"`` is the default; what is decided per backend is
     decided on the one ManiSkill resolved (``"auto"`` is the CPU with one env, the GPU with
     several). On ``physx_cuda`` (several envs) all bodies exist before GPU initialisation (built
-    in ``_load_scene``/``_load_agent``); there is no payload dynamics (:mod:`.handling_latch`);
-    one structure and one carried module per scene (every env of a full reset runs env 0's
-    structure with its own move of that module and its own base; a partial reset keeps it); no
-    contact test (``check_fail=True``, the default of randomised episodes, raises a one-line
-    error: pass ``check_fail=False``, then no ``fail`` is reported); no free bus. Untested: written
-    on machines without a GPU (``tests/test_demo_speed.py`` checks the backend decisions on the
-    CPU).
+    in ``_load_scene``/``_load_agent``), the latch drives included (``latch="scene"``, which the
+    CPU runs the same way: ``tests/test_scene_latch.py``); one structure and one carried module
+    per scene (every env of a full reset runs env 0's structure with its own move of that module
+    and its own base; a partial reset keeps it); no contact test (``check_fail=True``, the default
+    of randomised episodes, raises a one-line error: pass ``check_fail=False``, then no ``fail`` is
+    reported); no free bus. Untested on a GPU: written on machines without one
+    (``tests/test_demo_speed.py`` checks the backend decisions on the CPU;
+    ``scripts/device_check.py`` is the check to run on one).
 
     **Free bus** (``bus="free"``, CPU): the structure is the free root of the arm's articulation
     (:mod:`maniskill_recon.sim.bus`) and the episode starts latched: the module is a link welded
@@ -112,8 +119,14 @@ class SpacecraftHandlingEnv(LatchState, HandlingLatch, HandlingFail, HandlingEpi
         robot_init_qpos_noise: float = 0.02,
         max_bases: int = 2,
         check_fail: bool | None = None,
+        latch: str = "auto",
         **kwargs: Any,
     ) -> None:
+        if latch not in LATCH_MODES:
+            raise ValueError(f"latch must be one of {', '.join(LATCH_MODES)}, not {latch!r}")
+        if latch == "scene" and kwargs.get("bus", "fixed") == "free":
+            raise ValueError("latch='scene' needs bus='fixed' (a free bus's carry starts welded to foot_b)")
+        self.latch = latch
         fixed = any(v is not None for v in (move, base_face, base_pose, init_qpos, setup, held))
         fixed |= kwargs.get("bus", "fixed") == "free" or bool(kwargs.get("module_poses"))
         self.check_fail = (not fixed) if check_fail is None else check_fail
@@ -125,11 +138,20 @@ class SpacecraftHandlingEnv(LatchState, HandlingLatch, HandlingFail, HandlingEpi
         super().__init__(*args, robot_uids=robot_uids, robot_init_qpos_noise=robot_init_qpos_noise, **kwargs)
 
     @property
+    def latch_mode(self) -> str:
+        """How the module follows foot_b (:mod:`.handling_latch`): ``latch``, ``"auto"`` resolved
+        on the simulation backend ManiSkill resolved (``sim_backend="auto"`` included):
+        ``"grasp"`` on ``physx_cpu``, ``"scene"`` on ``physx_cuda`` (no drive can be created
+        after GPU initialisation)."""
+        if self.latch != "auto":
+            return self.latch
+        return "grasp" if self.backend.sim_backend == "physx_cpu" else "scene"
+
+    @property
     def dynamic_payload(self) -> bool:  # type: ignore[override]
-        """Whether the carried module is a dynamic body held by a drive: on the simulation
-        backend ManiSkill resolved (``sim_backend="auto"`` included), CPU only, since drives
-        cannot be created after GPU initialisation (the GPU path attaches kinematically)."""
-        return self.backend.sim_backend == "physx_cpu"
+        """Whether the carried module is a dynamic body held by a drive (every mode but
+        ``"kinematic"``)."""
+        return self.latch_mode != "kinematic"
 
     def _view_points(self) -> np.ndarray:
         s = self._scene_setup
@@ -138,6 +160,10 @@ class SpacecraftHandlingEnv(LatchState, HandlingLatch, HandlingFail, HandlingEpi
 
     # -- loading ------------------------------------------------------------------------------
     def _load_scene(self, options: dict) -> None:
+        if self.latch_mode == "grasp" and self.backend.sim_backend != "physx_cpu":
+            raise ValueError(
+                "latch='grasp' creates its drive at the grasp, which physx_cuda does not allow: use 'scene'"
+            )
         self._build_modules()
         held = self.modules[self.carried_index] is None  # a link of the arm (free bus)
         s = self._scene_setup
@@ -154,6 +180,9 @@ class SpacecraftHandlingEnv(LatchState, HandlingLatch, HandlingFail, HandlingEpi
         self._dock_pos_err = torch.full((b,), torch.nan, device=self.device)
         self._dock_ang_err = torch.full_like(self._dock_pos_err, torch.nan)
         self._drive = None
+        self._structure_target = z(b, 7)
+        if self.latch_mode == "scene":
+            self._build_latch_drives()
         self._roll = z(b, dtype=torch.long)
         self._stand_on = module_under_face(self.task.initial, s.base_pose)
 
@@ -173,7 +202,12 @@ class SpacecraftHandlingEnv(LatchState, HandlingLatch, HandlingFail, HandlingEpi
             q0 = np.stack([self._start_qpos(s) for s in setups])
             self._reset_structure_and_arm(len(idx), q0, None if self.free_bus else self._base_raw[env_idx])
             self.goal_marker.set_pose(Pose.create(self._goal[env_idx]))
-            if self.dynamic_payload and not self.free_bus:
+            if self.latch_mode == "scene":  # held by the structure's latch at its start pose
+                self.carried.set_linear_velocity(torch.zeros(len(idx), 3))
+                self.carried.set_angular_velocity(torch.zeros(len(idx), 3))
+                self._structure_target[env_idx] = self._module_poses[self.carried_index]
+                self._switch_latches(idx, held=False, measure=False)
+            elif self.dynamic_payload and not self.free_bus:
                 self._unlatch()
                 self.carried._bodies[0].kinematic = True  # part of the structure until grasped
             self._grasped[env_idx] = self.free_bus  # a free bus's carry starts latched

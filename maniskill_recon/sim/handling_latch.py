@@ -3,17 +3,25 @@ module follows it, and when it docks.
 
 After every control step (:meth:`HandlingLatch._after_control_step`) foot_b latches the module once
 it is on the grasp face (within the latch tolerances, any of the face's 4 rolls), and the module
-docks once it rests within the success tolerance of its target. How the module follows foot_b
-depends on the backend ManiSkill resolved (``dynamic_payload``):
+docks once it rests within the success tolerance of its target. How the module follows foot_b is
+the env's ``latch`` (``latch_mode``; ``"auto"``: ``"grasp"`` on ``physx_cpu``, ``"scene"`` on
+``physx_cuda``):
 
-- CPU (``physx_cpu``): the module is a dynamic rigid body; at the latch it turns dynamic and a stiff
-  spring drive holds it at its pose relative to foot_b *as measured then* (:meth:`_latch`); at the
-  dock the drive is removed and the module becomes kinematic where it is (:meth:`_release`: no
-  snap; on a free bus nothing happens: the episode ends there).
-- GPU (``physx_cuda``): no drive can be created after GPU initialisation, so the module stays
-  kinematic, set to foot_b's pose times the ideal relative pose of its roll after every physics
-  substep while some env holds it (:meth:`_carry`; only link and rigid-body poses are fetched
-  then), and it is snapped onto its target at the dock.
+- ``"grasp"`` (CPU): the module is kinematic while part of the structure; at the latch it turns
+  dynamic and a stiff spring drive, created then, holds it at its pose relative to foot_b *as
+  measured then* (:meth:`_latch`); at the dock the drive is removed and the module becomes
+  kinematic where it is (:meth:`_release`: no snap; on a free bus nothing happens: the episode
+  ends there). Every published physics number uses this mode.
+- ``"scene"`` (the GPU's, also on the CPU): no drive can be created, nor a body turned kinematic,
+  after GPU initialisation, so both latches exist from the start, one pair per env
+  (:meth:`_build_latch_drives`): foot_b to the module, and the world to the module (the
+  structure's latch). The module is a dynamic body throughout; a latch is switched on (its
+  stiffness, and as its target the relative pose measured at that moment) or off (zero stiffness
+  and damping). The structure's latch holds it before the grasp and from the dock on, foot_b's in
+  between (:meth:`_switch_latches`). ``tests/test_scene_latch.py`` compares it with ``"grasp"``.
+- ``"kinematic"`` (opt-in only; scripted, not simulated): the module stays kinematic, set to
+  foot_b's pose times the ideal relative pose of its roll after every physics substep while some
+  env holds it (:meth:`_carry`), and it is snapped onto its target at the dock.
 
 With one env on the CPU (``SINGLE_ENV_SHORTCUTS``) the latch and dock masks are first decided as
 Python floats against the float32 tolerances: a step where nothing latches or docks, nearly all,
@@ -97,6 +105,7 @@ class HandlingLatch:
     num_envs: int
     device: torch.device
     dynamic_payload: bool
+    latch_mode: str
     free_bus: bool
     gpu_sim_enabled: bool
     _single_cpu: bool
@@ -111,6 +120,9 @@ class HandlingLatch:
     _dock_pos_err: torch.Tensor
     _dock_ang_err: torch.Tensor
     _drive: Any
+    _foot_latch: Any
+    _structure_latch: Any
+    _structure_target: torch.Tensor
     in_bus: Any
     _tensor: Any
 
@@ -223,17 +235,87 @@ class HandlingLatch:
             self._drive.entity.remove_component(self._drive)
             self._drive = None
 
-    def _release(self) -> None:
-        """Dynamic payload: foot_b lets go and the module is latched to the structure where it is
-        (kinematic from now on, at its measured pose: no snap). On a free bus the episode ends
-        here: the next one welds the module into the bus at its measured pose."""
+    def _grab(self, latch: torch.Tensor) -> None:
+        """Dynamic payload: foot_b latches the module in the envs of ``latch``."""
+        if self.latch_mode == "scene":
+            self._switch_latches(latch.nonzero().flatten().tolist(), held=True)
+        elif bool(latch[0]):  # "grasp": the CPU's one env
+            self._latch()
+
+    def _release(self, release: torch.Tensor) -> None:
+        """Dynamic payload: foot_b lets go in the envs of ``release`` and the module is latched to
+        the structure where it is (no snap): ``"scene"``: the structure's latch at its measured
+        pose; ``"grasp"``: kinematic from now on at its measured pose. On a free bus the episode
+        ends here: the next one welds the module into the bus at its measured pose."""
         if self.free_bus:
+            return
+        if self.latch_mode == "scene":
+            self._switch_latches(release.nonzero().flatten().tolist(), held=False)
             return
         self._unlatch()
         body = self.carried._bodies[0]
         body.set_linear_velocity(np.zeros(3))
         body.set_angular_velocity(np.zeros(3))
         body.kinematic = True
+
+    # -- the scene's latches ("scene") --------------------------------------------------------
+    def _build_latch_drives(self) -> None:
+        """The two latches of every env, made with the scene (before GPU initialisation), both off.
+
+        foot_b's: its frame on foot_b at the module's centre where the ideal latch holds it (the
+        same point for every grasp face and roll), its frame on the module at the centre, so the
+        spring acts between coincident points; the structure's: the world frame to the module's
+        centre (the structure is world-fixed). Their targets are set when they are switched on."""
+        from mani_skill.utils.structs.drive import Drive
+
+        centre = self._scene_setup.module_in_foot[0][:3, 3]
+        self._foot_anchor = sapien.Pose(np.asarray(centre, dtype=float))
+        foot = [link.entity for link in self.agent.foot_b._objs]
+        bodies = [body.entity for body in self.carried._bodies]
+        n, centre_frame = len(bodies), sapien.Pose()
+        make = functools.partial(Drive.create_from_entities, self.scene)
+        self._foot_latch = make(foot, self._foot_anchor, bodies, centre_frame)
+        self._structure_latch = make([None] * n, sapien.Pose(), bodies, centre_frame)
+        for drive in (self._foot_latch, self._structure_latch):
+            for i in range(n):
+                self._set_drive(drive._objs[i], None)
+
+    def _set_drive(self, drive: Any, target: sapien.Pose | None) -> None:
+        """One env's latch on at ``target`` (the child frame's pose in the parent frame), or off."""
+        on = target is not None
+        k, c = (self.LATCH_STIFFNESS, self.LATCH_DAMPING) if on else (0.0, 0.0)
+        ka, ca = (self.LATCH_ANGULAR_STIFFNESS, self.LATCH_ANGULAR_DAMPING) if on else (0.0, 0.0)
+        for set_axis in (drive.set_drive_property_x, drive.set_drive_property_y, drive.set_drive_property_z):
+            set_axis(k, c)
+        drive.set_drive_property_slerp(ka, ca)
+        if target is not None:
+            drive.set_drive_target(target)
+
+    def _switch_latches(self, envs: list[int], held: bool, measure: bool = True) -> None:
+        """In the envs ``envs``: foot_b's latch on and the structure's off (``held``), or the
+        reverse. The latch switched on holds the module where it is now (``measure``: foot_b's
+        pose in the module's frame into ``_latch_pose``, or the module's world pose into
+        ``_structure_target``), or where those already say (an episode start, a restored state)."""
+        if not envs:
+            return
+        if measure:
+            idx = torch.tensor(envs, device=self.device)
+            module = pose_of(self.carried)
+            if held:
+                self._latch_pose[idx] = (module.inv() * pose_of(self.agent.foot_b)).raw_pose[idx]
+            else:
+                self._structure_target[idx] = module.raw_pose[idx]
+        anchor_inv = self._foot_anchor.inv()
+        for i in envs:
+            if held:
+                raw = self._latch_pose[i].cpu().numpy().astype(float)
+                # the module's centre frame in foot_b's anchor frame
+                self._set_drive(self._foot_latch._objs[i], anchor_inv * sapien.Pose(raw[:3], raw[3:]).inv())
+                self._set_drive(self._structure_latch._objs[i], None)
+            else:
+                raw = self._structure_target[i].cpu().numpy().astype(float)
+                self._set_drive(self._foot_latch._objs[i], None)
+                self._set_drive(self._structure_latch._objs[i], sapien.Pose(raw[:3], raw[3:]))
 
     # -- ManiSkill's step hooks -------------------------------------------------------------------
     def _after_simulation_step(self) -> None:
@@ -269,8 +351,8 @@ class HandlingLatch:
             latch &= not self.free_bus
             self._roll = torch.where(latch, roll, self._roll)
             self._grasped |= latch
-            if self.dynamic_payload and not self.free_bus and bool(latch[0]):
-                self._latch()
+            if self.dynamic_payload and not self.free_bus and bool(latch.any()):
+                self._grab(latch)
             grasped = single and bool(self._grasped[0])
         self._carry()
         if goal_errors is None:
@@ -315,7 +397,7 @@ class HandlingLatch:
         self._grasped &= ~release
         self._docked |= release
         if self.dynamic_payload:
-            self._release()
+            self._release(release)
             return goal_errors
         cur = self.carried.pose.raw_pose
         self.carried.set_pose(Pose.create(torch.where(release[:, None], self._goal, cur)))

@@ -5,6 +5,7 @@ dynamics of a carry is the latch: whether foot_b holds the module (then a drive 
 relative pose measured at the grasp, and the module is a dynamic body), its roll, the dock, and
 which module the scene carries. :class:`LatchState` adds them under ``state["task"]`` and
 restores them, so a state saved before the grasp and restored after it replays the same physics.
+With ``latch="scene"`` the structure's latch target is part of it too (``structure_latch``).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ class LatchState:
     scene: Any
     agent: Any
     dynamic_payload: bool
+    latch_mode: str
     free_bus: bool
     num_envs: int
     device: torch.device
@@ -50,14 +52,16 @@ class LatchState:
     _dock_pos_err: torch.Tensor
     _dock_ang_err: torch.Tensor
     _latch_pose: torch.Tensor
+    _structure_target: torch.Tensor
     _step_errors: Any
+    _switch_latches: Any
 
     def _task_state(self) -> dict[str, torch.Tensor]:
         """What drives the dynamics besides the bodies: the latch (grasped, its roll and the
         relative pose it holds the module at), the dock, and which module is carried."""
         b = self.num_envs
         col = lambda x: x.float().reshape(b, -1).clone()  # noqa: E731
-        return dict(
+        out = dict(
             carried_index=torch.full((b, 1), float(self.carried_index), device=self.device),
             is_grasped=col(self._grasped),
             is_docked=col(self._docked),
@@ -66,6 +70,9 @@ class LatchState:
             dock_angle_error=col(self._dock_ang_err),
             latch=self._latch_pose.clone(),
         )
+        if self.latch_mode == "scene":
+            out["structure_latch"] = self._structure_target.clone()
+        return out
 
     def _set_task_state(
         self, task: dict[str, torch.Tensor], env_idx: torch.Tensor | None, before: bool
@@ -77,7 +84,7 @@ class LatchState:
             k: torch.as_tensor(v, device=self.device).reshape(len(idx), -1).float() for k, v in task.items()
         }
         grasped = get["is_grasped"][:, 0] > 0.5
-        latched = self.dynamic_payload and not self.free_bus and bool(grasped[0]) and 0 in idx.tolist()
+        latched = self.latch_mode == "grasp" and not self.free_bus and bool(grasped[0]) and 0 in idx.tolist()
         if before:
             if int(get["carried_index"][0, 0]) != self.carried_index:
                 raise ValueError(
@@ -94,6 +101,14 @@ class LatchState:
         self._dock_pos_err[idx] = get["dock_pos_error"][:, 0]
         self._dock_ang_err[idx] = get["dock_angle_error"][:, 0]
         self._latch_pose[idx] = get["latch"]
+        if self.latch_mode == "scene":
+            if "structure_latch" not in get:
+                raise ValueError("the state has no structure_latch: it was not saved with latch='scene'")
+            self._structure_target[idx] = get["structure_latch"]
+            pairs = list(zip(idx.tolist(), grasped.tolist(), strict=True))
+            for held in (True, False):
+                self._switch_latches([i for i, h in pairs if h == held], held=held, measure=False)
+            return
         if not self.dynamic_payload or self.free_bus or 0 not in idx.tolist():
             return
         self._unlatch()
@@ -111,9 +126,9 @@ class LatchState:
     def flat_state_dict(self) -> FlatState | None:
         """:meth:`get_state_dict` as one float32 row (the same values, read without tensors: what
         the demonstration recorder keeps per step) on the CPU backend with one env and no
-        controller state; None otherwise."""
+        controller state, and not ``latch="scene"``; None otherwise."""
         sim = sim_state_row(self.scene)
-        if sim is None or len(self.agent.get_controller_state()) > 0:
+        if sim is None or self.latch_mode == "scene" or len(self.agent.get_controller_state()) > 0:
             return None
         task = np.empty((1, 13), dtype=np.float32)  # the float32 values of _task_state's tensors
         task[0, 0] = self.carried_index

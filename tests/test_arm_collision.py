@@ -126,7 +126,8 @@ def test_shortcut_keeps_only_needed_knots() -> None:
 
 
 def test_a_folded_start_lifts_only_as_far_as_is_free_and_still_swings_clear() -> None:
-    from maniskill_recon.motion.walking import ArmModel, free_lift, lift, plan_swing
+    from maniskill_recon.motion.swing_plan import free_lift, lift, plan_swing
+    from maniskill_recon.motion.walk_model import ArmModel
 
     # foot_b docked with the arm folded (j3 near its limit): lifting it straight by a module edge
     # would fold link4 through link1, so the direct swings all collide with the arm itself
@@ -146,7 +147,7 @@ def test_a_folded_start_lifts_only_as_far_as_is_free_and_still_swings_clear() ->
 
 def test_the_cube_foot_b_stands_on_is_left_out_of_its_check_even_a_hair_off() -> None:
     from maniskill_recon.motion import face_frame
-    from maniskill_recon.motion.walking import ArmModel
+    from maniskill_recon.motion.walk_model import ArmModel
 
     cubes = np.array([[0.0, 0.0, 0.0], [MODULE_EDGE_M, 0.0, 0.0], [5.0, 5.0, 5.0]])
     root = face_frame((0, 0, 0), 4)  # foot_a on top of cube 0
@@ -159,7 +160,7 @@ def test_the_cube_foot_b_stands_on_is_left_out_of_its_check_even_a_hair_off() ->
 
 def test_walk_refuses_a_step_whose_every_swing_touches(monkeypatch: pytest.MonkeyPatch) -> None:
     from maniskill_recon.assets import default_task
-    from maniskill_recon.motion import SurfaceMap, walking
+    from maniskill_recon.motion import SurfaceMap, swing_plan, walking
 
     config = default_task().initial
     smap = SurfaceMap.build(config)
@@ -170,10 +171,10 @@ def test_walk_refuses_a_step_whose_every_swing_touches(monkeypatch: pytest.Monke
     c = next(n for n in sorted(smap.graph[b]) if n != a)
 
     def touching(root, q0, ends, cubes, land, **kwargs):  # noqa: ANN001, ANN003, ANN202
-        return 3, ends[0][1], walking.make_swing(q0, ends[0][1], land=land)
+        return 3, ends[0][1], swing_plan.make_swing(q0, ends[0][1], land=land)
 
     monkeypatch.setattr(walking, "plan_swing", touching)
-    with pytest.raises(walking.WalkError, match=f"no collision-free step from surface node {b}"):
+    with pytest.raises(swing_plan.WalkError, match=f"no collision-free step from surface node {b}"):
         walking.walk(config, smap, [b, c], walking.ArmState(smap.foothold(b, 0), q))
 
 
@@ -182,7 +183,7 @@ def test_foot_b_may_not_sweep_through_the_module_it_stands_on_away_from_its_face
     15 cm into it is a collision, 1 cm above it is not."""
     from maniskill_recon.motion import face_frame
     from maniskill_recon.motion.trajectory import translated
-    from maniskill_recon.motion.walking import FOOT_END_WINDOW_M, ArmModel
+    from maniskill_recon.motion.walk_model import FOOT_END_WINDOW_M, ArmModel
 
     cubes = np.array([[0.0, 0.0, 0.0], [MODULE_EDGE_M, 0.0, 0.0]])
     root = face_frame((0, 0, 0), 4)
@@ -230,8 +231,8 @@ def test_a_lift_from_a_roll_at_its_stop_stays_on_its_branch() -> None:
     its stop instead of jumping to another branch (which needed 1.8e5 samples and no continuous
     motion); a line that cannot be sampled continuously is refused."""
     from maniskill_recon.motion.handling import dense_line
+    from maniskill_recon.motion.swing_plan import lift
     from maniskill_recon.motion.trajectory import translated
-    from maniskill_recon.motion.walking import lift
 
     q = np.array([-np.pi, -1.023, 2.666 * -1, 2.118, np.pi / 2])
     up = lift(q, MODULE_EDGE_M)

@@ -40,8 +40,9 @@ def test_bus_body_mass_properties_are_the_welded_cubes() -> None:
 def _walk_step(bus: str):
     from maniskill_recon.assets import default_task
     from maniskill_recon.kinematics import ik
-    from maniskill_recon.motion.walking import plan_swing
-    from maniskill_recon.sim.episodes import make_env, track
+    from maniskill_recon.motion.swing_plan import plan_swing
+    from maniskill_recon.sim.episodes import make_env
+    from maniskill_recon.sim.tracking import track
     from maniskill_recon.sim.walk_env import default_step
 
     task = default_task()
@@ -76,8 +77,9 @@ def test_the_momentum_check_fails_on_the_world_fixed_structure() -> None:
     same check, stepped alongside, reports the momentum it gains and loses."""
     from maniskill_recon.assets import default_task
     from maniskill_recon.kinematics import ik
-    from maniskill_recon.motion.walking import plan_swing
-    from maniskill_recon.sim.episodes import _Momentum, make_env
+    from maniskill_recon.motion.swing_plan import plan_swing
+    from maniskill_recon.sim.episodes import make_env
+    from maniskill_recon.sim.tracking import _Momentum
     from maniskill_recon.sim.walk_env import default_step
 
     task = default_task()

@@ -254,7 +254,8 @@ def test_physical_walking_simulates_every_swing_without_contacts() -> None:
 
 
 def test_a_missed_foothold_stops_the_walk() -> None:
-    from maniskill_recon.motion.walking import ArmState, WalkError, plan_swing
+    from maniskill_recon.motion.swing_plan import WalkError, plan_swing
+    from maniskill_recon.motion.walking import ArmState
     from maniskill_recon.sim.episodes import swing_runner
     from maniskill_recon.sim.walk_env import default_step
 

@@ -82,7 +82,7 @@ def test_a_carry_driven_into_a_neighbour_registers_carried_structure_contacts(en
     """Positive control: right after the grasp the base roll joint turns the whole arm by
     +-0.08 rad, sweeping the module sideways into its flush neighbours: carried_structure
     contacts with impulse, and the move fails on tracking."""
-    from maniskill_recon.sim.episodes import motion_error, track
+    from maniskill_recon.sim.tracking import motion_error, track
 
     u = env.unwrapped
     _grasp(env)
@@ -101,7 +101,8 @@ def test_a_carry_driven_into_a_neighbour_registers_carried_structure_contacts(en
 
 def test_links_driven_into_the_structure_register_link_or_foot_contacts() -> None:
     """Positive control for the arm's own classes: foot_b sent into a structure module."""
-    from maniskill_recon.sim.episodes import make_env, track
+    from maniskill_recon.sim.episodes import make_env
+    from maniskill_recon.sim.tracking import track
 
     task = default_task()
     e = make_env("SpacecraftWalkStep-v1", None, task=task)
@@ -134,9 +135,9 @@ def test_a_tracking_violation_stops_the_run_and_keeps_its_report(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from maniskill_recon.planners import plan
-    from maniskill_recon.sim import episodes, execute
+    from maniskill_recon.sim import execute, tracking
 
-    monkeypatch.setattr(episodes, "PATH_TOL_MM", 0.1)  # tighter than any real PD loop tracks
+    monkeypatch.setattr(tracking, "PATH_TOL_MM", 0.1)  # tighter than any real PD loop tracks
     task = bundled_task("example-L4")
     p = plan(task, "best").plan
     report = tmp_path / "r.json"

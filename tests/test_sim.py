@@ -169,7 +169,7 @@ def test_compose_raw_poses_equals_maniskill_pose_product() -> None:
 
 
 def test_walk_step_env_docks_foot_b_on_the_foothold() -> None:
-    from maniskill_recon.motion.walking import plan_swing
+    from maniskill_recon.motion.swing_plan import plan_swing
 
     env = gym.make("SpacecraftWalkStep-v1", robot_init_qpos_noise=0.0, control_mode="pd_joint_pos_vel")
     try:

@@ -20,6 +20,7 @@ from maniskill_recon.motion.surface_map import (
     L,
     foot_b_clearance,
 )
+from maniskill_recon.motion.swing_plan import lift
 from maniskill_recon.motion.trajectory import (
     TIE_RAD,
     _at_roll_stops,
@@ -28,7 +29,6 @@ from maniskill_recon.motion.trajectory import (
     nearest_slot,
     solve_poses,
 )
-from maniskill_recon.motion.walking import lift
 
 LIMITS = np.asarray(JOINT_LIMITS_RAD)
 

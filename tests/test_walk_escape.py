@@ -19,20 +19,14 @@ import pytest
 from maniskill_recon.kinematics import fk, ik
 from maniskill_recon.model import Configuration
 from maniskill_recon.model.files import plan_from_dict, task_from_dict
-from maniskill_recon.motion import chain_collides, walking
+from maniskill_recon.motion import chain_collides, swing_plan, walking
 from maniskill_recon.motion.handling import L, _inv
 from maniskill_recon.motion.joint_planner import EDGE_STEP_RAD, edge_free
 from maniskill_recon.motion.surface_map import SurfaceMap
+from maniskill_recon.motion.swing_plan import WalkError, free_lift, lift
 from maniskill_recon.motion.walk_escape import ESCAPE_RISE_M, escape_posture, plate_rise
-from maniskill_recon.motion.walking import (
-    ArmModel,
-    ArmState,
-    WalkError,
-    account,
-    free_lift,
-    lift,
-    walk,
-)
+from maniskill_recon.motion.walk_model import ArmModel
+from maniskill_recon.motion.walking import ArmState, account, walk
 
 CASES = json.loads((Path(__file__).parent / "data" / "walk_escape_cases.json").read_text())["cases"]
 NAMES = [c["name"] for c in CASES]
@@ -76,10 +70,10 @@ def test_the_stuck_step_is_walked_through_an_escape(name: str, monkeypatch: pyte
     config, smap, state, step = _case(name)
     # the step itself, with no detour to fall back on (where these walks had spent theirs)
     monkeypatch.setattr(walking, "MAX_DETOURS", 0)
-    swings: list[walking.Swing] = []
+    swings: list[swing_plan.Swing] = []
 
     def accounted(
-        stats: dict, root: np.ndarray, cubes: np.ndarray, swing: walking.Swing, physics: None
+        stats: dict, root: np.ndarray, cubes: np.ndarray, swing: swing_plan.Swing, physics: None
     ) -> None:
         swings.append(swing)
         account(stats, root, cubes, swing, physics)
@@ -103,7 +97,7 @@ def test_the_stuck_step_is_walked_through_an_escape(name: str, monkeypatch: pyte
     assert min(float(np.abs(F - smap.foothold(step[1], r)).max()) for r in range(4)) < 1e-9
 
     # the positive control: without the escape stage the same walk stops there
-    monkeypatch.setattr(walking, "escape_vias", lambda *args, **kwargs: None)
+    monkeypatch.setattr(swing_plan, "escape_vias", lambda *args, **kwargs: None)
     with pytest.raises(WalkError, match=f"no collision-free step from surface node {step[0]}$"):
         walk(config, smap, step, state)
 
@@ -124,7 +118,7 @@ def test_no_escape_into_the_face(name: str) -> None:
     cubes = np.asarray(config.cells, dtype=float) * L
     q1 = _ends(smap, state, b, cubes)[0][1]
     model = ArmModel.for_swing(state.root, cubes, [state.q, q1])
-    upright = walking._upright(state.q)
+    upright = swing_plan._upright(state.q)
     assert escape_posture(model, state.q, upright) is not None
     mirrored = 2.0 * state.q - upright
     assert plate_rise(state.q, (state.q + 0.02 * (mirrored - state.q))[None])[0] < 0.0

@@ -9,11 +9,9 @@ import pytest
 
 from maniskill_recon.kinematics import MODULE_EDGE_M, fk, ik
 from maniskill_recon.motion import chain_clearance, chain_collides, face_frame
-from maniskill_recon.motion.walking import (
+from maniskill_recon.motion.swing_plan import (
     LIFTS_M,
     RRT_ENDS,
-    SWING_CLEARANCE_M,
-    ArmModel,
     Swing,
     _leaders,
     _Option,
@@ -22,6 +20,7 @@ from maniskill_recon.motion.walking import (
     make_swing,
     plan_swing,
 )
+from maniskill_recon.motion.walk_model import SWING_CLEARANCE_M, ArmModel
 
 L = MODULE_EDGE_M
 
@@ -179,7 +178,7 @@ def test_a_step_between_two_faces_of_one_module_is_free_but_not_through_it() -> 
     il_a3c_arm plan, move 12: every swing was refused because the plate on one face counted as
     a collision with the module it also stands on at the other end)."""
     from maniskill_recon.motion.trajectory import translated
-    from maniskill_recon.motion.walking import FOOT_END_WINDOW_M
+    from maniskill_recon.motion.walk_model import FOOT_END_WINDOW_M
 
     cubes = np.zeros((1, 3))
     root = face_frame((0, 0, 0), 0)

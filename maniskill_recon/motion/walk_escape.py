@@ -3,7 +3,7 @@
 A carry or a step can leave the arm stretched along the structure (links 2 and 3 in line, foot_b
 on a face about as far from the root as the chain reaches): lifting foot_b along its face normal
 then leaves the reachable set or touches something at once, so :func:`~maniskill_recon.motion
-.walking.free_lift` finds no lift, the RRT-Connect stage of :func:`~maniskill_recon.motion.walking
+.swing_plan.free_lift` finds no lift, the RRT-Connect stage of :func:`~maniskill_recon.motion.swing_plan
 .plan_swing` (which starts from the lifted foot) is skipped, and every direct and upright swing
 touches the structure. Seen from the start, though, a short turn of the joints towards the upright
 arm raises foot_b off its face (the whole stretched arm swings up about its shoulder) and leaves
@@ -11,7 +11,7 @@ room to plan from.
 
 The **escape** is the shortest joint line from the start part of the way to the upright arm
 (then, where that is blocked, towards the lifted landing: :data:`ESCAPE_FRACTIONS`) that is free
-in the arm model (:meth:`~maniskill_recon.motion.walking.ArmModel.blocked`, sampled so that no
+in the arm model (:meth:`~maniskill_recon.motion.walk_model.ArmModel.blocked`, sampled so that no
 point of the arm moves more than a walking step between two samples), never presses foot_b's
 plate into the face it leaves, and ends with every plate corner :data:`ESCAPE_RISE_M` off that
 face. RRT-Connect then joins the escape posture to the lifted landing, checked finer and with a
@@ -21,7 +21,7 @@ Whether the swing is taken is still decided by scoring every one of its samples,
 other candidate, so an escape swing the planner returns as free is free in the same model.
 
 Only the plain margins are asked (not the swing clearance away from the ends, which the RRT
-stage of :func:`~maniskill_recon.motion.walking.plan_swing` tries first): the chain is always
+stage of :func:`~maniskill_recon.motion.swing_plan.plan_swing` tries first): the chain is always
 within that clearance of the cube foot_a stands on (:attr:`~maniskill_recon.motion.walk_model
 .ArmModel.always_near`), so that search can only fail.
 """
@@ -44,7 +44,7 @@ ESCAPE_FRACTIONS = (0.02, 0.05, 0.1, 0.2, 0.3)
 #: planning clearance, so that the plate clears its own face by the collision model's margin.
 ESCAPE_RISE_M = PLANNING_CLEARANCE_M
 #: Largest distance any point of the arm moves between two checked samples of the escape line:
-#: the walking swings' step (:data:`~maniskill_recon.motion.walking.WALK_STEP_M`).
+#: the walking swings' step (:data:`~maniskill_recon.motion.swing_plan.WALK_STEP_M`).
 ESCAPE_STEP_M = PLANNING_CLEARANCE_M
 #: RRT-Connect's edge check from an escape: a quarter of its default step, under 1 cm of motion at
 #: the 1.6 m of a stretched arm's tip (the default's 3 cm there let foot_b's plate graze a cube

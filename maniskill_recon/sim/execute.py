@@ -12,12 +12,13 @@ The carries are always simulated; the walks are simulated with the default
   latches and releases it. Joint tracking, foot_b's distance from its planned path, every contact
   by class (:mod:`maniskill_recon.contacts`) and the docking error before the release are measured
   in the simulation. A move fails on any unexpected contact, on a path deviation beyond the
-  planner's 1 cm clearance (:data:`PATH_TOL_MM`), or when the module does not dock. A carry whose
-  script ends without the dock is first fine-aligned (:mod:`maniskill_recon.sim.fine_align`) on
-  the arm's own estimate of the module (its encoders at the latch and where it left the module:
-  the report's ``fine_alignment``); a carry that docks in its script is untouched.
+  planner's 1 cm clearance (:data:`~maniskill_recon.sim.tracking.PATH_TOL_MM`), or when the
+  module does not dock. A carry whose script ends without the dock is first fine-aligned
+  (:mod:`maniskill_recon.sim.fine_align`) on the arm's own estimate of the module (its encoders at
+  the latch and where it left the module: the report's ``fine_alignment``); a carry that docks in
+  its script is untouched.
 * **Walking** (physical mode). Between carries the arm walks along the surface map's A* footholds
-  (:mod:`maniskill_recon.motion.walking` plans each swing: lift, quintic swing, lower, free of the arm
+  (:mod:`maniskill_recon.motion.swing_plan` plans each swing: lift, quintic swing, lower, free of the arm
   model's collisions with the structure and itself; a step with no such swing is detoured around,
   and when no detour helps the run stops before the arm moves). Every swing is one
   ``SpacecraftWalkStep-v1`` episode rooted at the foot that stands, PD-tracking the swing; a foot
@@ -50,7 +51,6 @@ the simulation left it). The report JSON is written atomically.
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import signal
 import tempfile
@@ -66,47 +66,22 @@ from tqdm import tqdm
 
 import maniskill_recon.sim  # noqa: F401  (registers walker5 and the two task envs)
 from maniskill_recon import contacts
-from maniskill_recon.kinematics import fk, ik
-from maniskill_recon.model import Configuration, Move, Plan, Task
+from maniskill_recon.model import Plan, Task
 from maniskill_recon.model.files import write_json_atomic
-from maniskill_recon.model.orientation import ROTATION_MATRICES
 from maniskill_recon.motion.feasibility import executable
 from maniskill_recon.motion.handling import HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.oracle import ORACLE
-from maniskill_recon.motion.surface_map import SurfaceMap, chain_collides
-from maniskill_recon.motion.walking import (
-    ArmState,
-    Run,
-    Swing,
-    WalkError,
-    account,
-    new_stats,
-    plan_swing,
-    walk,
-)
+from maniskill_recon.motion.surface_map import SurfaceMap
+from maniskill_recon.motion.swing_plan import WalkError
+from maniskill_recon.motion.walking import ArmState, new_stats, walk
 from maniskill_recon.render.recorder import Recorder, save_samples
 from maniskill_recon.render.video import MAX_SECONDS, write_video
 from maniskill_recon.sim.bus import BusTracker
-from maniskill_recon.sim.episodes import (
-    Perturbation,
-    motion_error,
-    run_carry,
-    swing_runner,
-)
+from maniskill_recon.sim.carry_start import FINISH_OPTIONS, reaches_a_carry, to_carry_start
+from maniskill_recon.sim.episodes import Perturbation, run_carry, swing_runner
+from maniskill_recon.sim.execute_report import bus_totals, final_errors, spread, summarise_walk
 from maniskill_recon.sim.scene_gc import frozen_between_scenes
-from maniskill_recon.sim.structure_env import SpacecraftStructureEnv
-
-POS_TOL_M = SpacecraftStructureEnv.SUCCESS_POS_TOL
-ANGLE_TOL_DEG = math.degrees(SpacecraftStructureEnv.SUCCESS_ANGLE_TOL)
-#: Carries from the walk's base tried (in the planner's order) for a free swing to their start.
-MAX_CARRY_OPTIONS = 8
-
-
-def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    """The rotation angle between ``Ra`` and ``Rb``: ``|Ra - Rb|_F = 2 sqrt(2) sin(angle / 2)``,
-    well conditioned at small angles (acos of the trace loses them below float precision)."""
-    d = float(np.linalg.norm(np.asarray(Ra, dtype=float) - np.asarray(Rb, dtype=float)))
-    return math.degrees(2.0 * math.asin(min(1.0, d / math.sqrt(8.0))))
+from maniskill_recon.sim.tracking import motion_error
 
 
 class _TimeLimit(BaseException):
@@ -117,210 +92,6 @@ class _TimeLimit(BaseException):
 
 def _raise_time_limit(signum: int, frame: Any) -> None:
     raise _TimeLimit
-
-
-def _to_carry_start(
-    config: Configuration,
-    move: Move,
-    setup: HandlingSetup,
-    state: ArmState,
-    run: Run | None,
-    walk_stats: dict[str, Any],
-    row: dict[str, Any],
-    smap: SurfaceMap,
-    base_node: int,
-) -> tuple[HandlingSetup, ArmState | None]:
-    """After the walk onto the carry's base: the carry, seen from where foot_a really stands (a
-    hair off the face), and the free foot's swing to its start pose P1 (simulated with ``run``).
-    When no free swing reaches P1, the next carries from the same base in the planner's order are
-    tried (:data:`MAX_CARRY_OPTIONS`); when none is reachable from where the free foot stands
-    (a folded arm between two faces), the free foot first steps to another face next to the base
-    (:func:`_reposition`); RRT-Connect is the last resort. Returns the carry and the state it
-    starts from (None: at rest at its planned start, when the walks are not simulated); raises
-    :class:`WalkError`."""
-    off = float(np.linalg.norm(state.root[:3, 3] - setup.base_pose[:3, 3]))
-    turn = _angle_deg(state.root[:3, :3], setup.base_pose[:3, :3])
-    assert off <= POS_TOL_M + 1e-6 and turn <= ANGLE_TOL_DEG + 1e-6, "the walk ends on the base"
-    row["base_offset_mm"], row["base_offset_deg"] = off * 1e3, turn
-    cubes = np.asarray(config.cells, dtype=float) * L
-    options = [
-        o.rebased(state.root) for o in islice(ORACLE.setups(config, move, setup.base), MAX_CARRY_OPTIONS)
-    ]
-    # the cheap swings for every carry first: RRT-Connect takes seconds to a minute a try
-    found = _swing_to_start(options, state, cubes, rrt=False)
-    if found is None:
-        moved = _reposition(smap, base_node, state, options, cubes, run, walk_stats)
-        if moved is not None:
-            state, found = moved
-            row["repositioned"] = True
-    if found is None:
-        found = _swing_to_start(options, state, cubes, rrt=True)
-    if found is None:
-        raise WalkError(f"no collision-free swing to the start pose of {len(options)} carries")
-    k, moved_setup, sw = found
-    row.update(
-        base=list(moved_setup.base), grasp_face=moved_setup.grasp_face, roll=moved_setup.roll, carry_option=k
-    )
-    physics = run(state, sw, state.root @ fk(moved_setup.init_qpos), False) if run else None
-    account(walk_stats, state.root, cubes, sw, physics)
-    if physics is None:
-        return moved_setup, None
-    return moved_setup, ArmState(state.root, physics["q_end"], physics["qd_end"], state.measured)
-
-
-def _reaches_a_carry(carries: list[HandlingSetup], cubes: np.ndarray, after: ArmState) -> bool:
-    """Whether a direct swing from ``after`` reaches the start of one of ``carries``."""
-    moved = [c.rebased(after.root) for c in carries]
-    return _swing_to_start(moved, after, cubes, rrt=False) is not None
-
-
-def _swing_to_start(
-    options: list[HandlingSetup], state: ArmState, cubes: np.ndarray, rrt: bool, limit: int | None = None
-) -> tuple[int, HandlingSetup, Swing] | None:
-    """The first carry of ``options`` (up to ``limit``) whose start a free swing from ``state``
-    reaches: ``(index, carry, swing)``."""
-    for k, option in enumerate(options[:limit]):
-        hits, _, sw = plan_swing(state.root, state.q, [(0, option.init_qpos)], cubes, land=False, rrt=rrt)
-        if hits == 0:
-            return k, option, sw
-    return None
-
-
-#: Carries whose start the walk's last landing must let a direct swing reach (when one can).
-FINISH_OPTIONS = 3
-#: Landings of the free foot tried by :func:`_reposition` (nearest the carry starts first).
-MAX_REPOSITIONS = 6
-
-
-def _reposition(
-    smap: SurfaceMap,
-    base_node: int,
-    state: ArmState,
-    options: list[HandlingSetup],
-    cubes: np.ndarray,
-    run: Run | None,
-    walk_stats: dict[str, Any],
-) -> tuple[ArmState, tuple[int, HandlingSetup, Swing]] | None:
-    """A step of the free foot (foot_a stays on the base) onto another face next to the base
-    from which a free swing reaches a carry's start: the new state and that swing's
-    ``(index, carry, swing)``, or None. Landings are tried nearest (in joint space) to a carry
-    start first, at most :data:`MAX_REPOSITIONS`; the step is simulated with ``run``."""
-    here = (state.root @ fk(state.q))[:3, 3]
-    starts = np.array([o.init_qpos for o in options])
-    landings = []
-    for node in sorted(smap.graph[base_node]):
-        for r in range(4):
-            pose = smap.foothold(node, r)
-            if float(np.linalg.norm(pose[:3, 3] - here)) < L / 2:  # the face it stands on
-                continue
-            for q in ik(np.linalg.inv(state.root) @ pose, tol=state.reach_tol):
-                if not chain_collides(state.root, q, cubes):
-                    landings.append((float(np.abs(starts - q).sum(axis=1).min()), node, r, q, pose))
-    landings.sort(key=lambda c: c[:3])
-    for _, _, r, q, pose in landings[:MAX_REPOSITIONS]:
-        after = ArmState(state.root, q, measured=state.measured)
-        found = _swing_to_start(options, after, cubes, rrt=False, limit=3)
-        if found is None:
-            continue
-        hits, q_end, sw = plan_swing(state.root, state.q, [(r, q)], cubes, land=True)
-        if hits:
-            continue
-        physics = run(state, sw, pose, True) if run else None
-        account(walk_stats, state.root, cubes, sw, physics)
-        walk_stats["steps"] += 1
-        if physics is None:
-            return ArmState(state.root, q_end, measured=state.measured), found
-        landed = ArmState(state.root, physics["q_end"], physics["qd_end"], state.measured)
-        # the swing to the start from where the foot really landed
-        again = _swing_to_start(options, landed, cubes, rrt=False)
-        if again is not None:
-            return landed, again
-    return None
-
-
-def _summarise_walk(stats: dict[str, Any]) -> None:
-    """Totals of a walk's simulated swings, in place."""
-    ph = stats["physics"]
-    tally = contacts.merge([p["contacts"] for p in ph])
-    stats.update(
-        sim_time_s=sum(p["sim_time_s"] for p in ph),
-        contacts=tally,
-        unexpected_contact_steps=contacts.unexpected_steps(tally),
-        max_path_deviation_mm=max((p["max_path_deviation_mm"] for p in ph), default=0.0),
-        max_tracking_error_rad=max((p["max_tracking_error_rad"] for p in ph), default=0.0),
-        max_foot_error_mm=max((p["foot_pos_error_m"] * 1e3 for p in ph), default=0.0),
-        max_foot_angle_error_deg=max((p["foot_angle_error_deg"] for p in ph), default=0.0),
-    )
-
-
-def _final_errors(task: Task, config: Configuration, poses: dict[int, np.ndarray]) -> dict[str, Any]:
-    """Pose error of every target module (``modules``) and of every module (``structure``) against
-    its lattice pose in ``config`` (the configuration reached: after the last executed move)."""
-    occ, rows = config.occupant(), []
-    for entry in task.target.entries:
-        n = occ.get(entry.cell)
-        if n is None:
-            rows.append(dict(cell=list(entry.cell), id=None, pos_error_m=None, angle_error_deg=None))
-            continue
-        T, ref = poses[config.ids[n]], pose_matrix(config.cells[n], config.orientations[n])
-        rows.append(
-            dict(
-                cell=list(entry.cell),
-                id=config.ids[n],
-                pos_error_m=float(np.linalg.norm(T[:3, 3] - ref[:3, 3])),
-                angle_error_deg=_angle_deg(T[:3, :3], ROTATION_MATRICES[config.orientations[n]]),
-            )
-        )
-    ok = task.target.is_reached(config) and all(
-        r["id"] is not None and r["pos_error_m"] <= POS_TOL_M and r["angle_error_deg"] <= ANGLE_TOL_DEG
-        for r in rows
-    )
-    pos = [r["pos_error_m"] for r in rows if r["pos_error_m"] is not None]
-    ang = [r["angle_error_deg"] for r in rows if r["angle_error_deg"] is not None]
-    structure = []
-    for mid, cell, o in zip(config.ids, config.cells, config.orientations, strict=True):
-        T = poses[mid]
-        err = float(np.linalg.norm(T[:3, 3] - np.asarray(cell, dtype=float) * L))
-        structure.append(
-            dict(
-                id=mid,
-                cell=list(cell),
-                pos_error_m=err,
-                angle_error_deg=_angle_deg(T[:3, :3], ROTATION_MATRICES[o]),
-            )
-        )
-    return dict(
-        target_reached=task.target.is_reached(config),
-        within_tolerance=ok,
-        max_pos_error_m=max(pos, default=0.0),
-        max_angle_error_deg=max(ang, default=0.0),
-        modules=rows,
-        structure=structure,
-    )
-
-
-def _bus_totals(tracker: BusTracker) -> dict[str, Any]:
-    """The report's ``bus``: the mode, and on a free bus its whole drift and turn and the worst
-    momentum check of all episodes."""
-    if not tracker.free:
-        return dict(mode=tracker.mode)
-    total = tracker.summary()
-    return dict(
-        mode=tracker.mode,
-        episodes=len(tracker.history),
-        drift_mm=total["bus_drift_mm"],
-        rotation_deg=total["bus_rotation_deg"],
-        momentum_ratio=total["momentum_ratio"],
-        momentum_drift=total["momentum_drift"],
-        body_momentum_ratio=total["body_momentum_ratio"],
-    )
-
-
-def _spread(values: list[float]) -> dict[str, float | None]:
-    """Median and maximum (None when empty)."""
-    if not values:
-        return dict(median=None, max=None)
-    return dict(median=float(np.median(values)), max=float(np.max(values)))
 
 
 def execute_plan(
@@ -455,18 +226,18 @@ def _execute_plan(
                 bar.set_postfix_str(f"move {n + 1}: walking")
                 run = swing_runner(task, config, recorder, perturb, poses, tracker) if physical else None
                 carries = list(islice(ORACLE.setups(config, move, setup.base), FINISH_OPTIONS))
-                finish = partial(_reaches_a_carry, carries, np.asarray(config.cells, dtype=float) * L)
+                finish = partial(reaches_a_carry, carries, np.asarray(config.cells, dtype=float) * L)
                 try:
                     state, walk_stats = walk(config, smap, det["walk"], state, run, finish=finish)
-                    setup, start_state = _to_carry_start(
+                    setup, start_state = to_carry_start(
                         config, move, setup, state, run, walk_stats, row, smap, det["base_node"]
                     )
                 except WalkError as err:
                     failed, row["reason"] = (n, f"walking: {err}"), f"walking: {err}"
-                    _summarise_walk(walk_stats)
+                    summarise_walk(walk_stats)
                     row["walk"] = walk_stats
                     break
-            _summarise_walk(walk_stats)
+            summarise_walk(walk_stats)
             row["walk"] = walk_stats
             bar.set_postfix_str(f"move {n + 1}: carrying")
             res = run_carry(
@@ -516,7 +287,7 @@ def _execute_plan(
         bounds = [first_episode[m["index"]] for m in moves] + [len(tracker.history)]
         for m, a, b in zip(moves, bounds[:-1], bounds[1:], strict=True):
             m.update(tracker.summary(a, b))
-    final = _final_errors(task, config, poses)
+    final = final_errors(task, config, poses)
     walks = [m["walk"] for m in moves if "walk" in m]
     carry_time = sum(m.get("sim_time_s", 0.0) for m in moves)
     sim_time = carry_time + sum(w["sim_time_s"] for w in walks)
@@ -535,7 +306,7 @@ def _execute_plan(
         interrupted=failed is not None and failed[1].startswith("interrupted"),
         moves=moves,
         final=final,
-        bus=_bus_totals(tracker),
+        bus=bus_totals(tracker),
         totals=dict(
             sim_time_s=sim_time,
             carry_sim_time_s=carry_time,
@@ -555,8 +326,8 @@ def _execute_plan(
                 + [w.get("max_path_deviation_mm", 0.0) for w in walks],
                 default=0.0,
             ),
-            dock_pos_error_mm=_spread([m["dock_pos_error_mm"] for m in moves if m.get("success")]),
-            dock_angle_error_deg=_spread([m["dock_angle_error_deg"] for m in moves if m.get("success")]),
+            dock_pos_error_mm=spread([m["dock_pos_error_mm"] for m in moves if m.get("success")]),
+            dock_angle_error_deg=spread([m["dock_angle_error_deg"] for m in moves if m.get("success")]),
             walking_collision_samples=sum(w["collision_samples"] for w in walks),
             walking_self_collision_samples=sum(w["self_collision_samples"] for w in walks),
             walking_max_tracking_error_rad=max((w["max_tracking_error_rad"] for w in walks), default=0.0),

@@ -41,7 +41,7 @@ from maniskill_recon.motion import chain_collides
 from maniskill_recon.motion.handling import HandlingSetup, L
 from maniskill_recon.motion.oracle import ORACLE
 from maniskill_recon.motion.surface_map import SurfaceMap
-from maniskill_recon.motion.walking import Swing, plan_swing
+from maniskill_recon.motion.swing_plan import Swing, plan_swing
 from maniskill_recon.sim.task_setup import resolve_task
 
 TaskSpec = None | str | os.PathLike[str] | Task | Sequence[Any] | Mapping[str, Any]

@@ -22,7 +22,7 @@ from maniskill_recon.model import Task
 from maniskill_recon.motion import joint_positions
 from maniskill_recon.motion.handling import DOCK_WINDOW_M, L
 from maniskill_recon.motion.surface_map import SurfaceMap
-from maniskill_recon.motion.walking import plan_swing
+from maniskill_recon.motion.swing_plan import plan_swing
 from maniskill_recon.sim import reward as rewards
 from maniskill_recon.sim.fast_reads import pose_of
 from maniskill_recon.sim.randomization import TaskSpec, WalkSampler, WalkStep, dock_on, task_source

@@ -77,3 +77,23 @@ def test_no_free_grasp_face_is_plan_handlings_refusal() -> None:
     oracle = CarryOracle()
     assert _answer(oracle.plan, config, move) == refusal
     assert oracle.bases(config, move) == {}
+
+
+def test_a_bounded_memo_is_dropped_between_checks_and_gives_the_same_answers() -> None:
+    """``max_situations``: the memo is cleared once it holds that many situations; the answers
+    are those of an unbounded oracle (they never depend on the memo)."""
+    import numpy as np
+
+    task = bundled_task("line6")
+    rng = np.random.default_rng(3)
+    config, triples = task.initial, []
+    for _ in range(6):
+        moves = config.legal_moves()
+        move = moves[int(rng.integers(len(moves)))]
+        triples.append((config, move))
+        config = config.apply(move)
+    bounded, unbounded = CarryOracle(max_situations=5), CarryOracle(max_situations=None)
+    for config, move in triples:
+        assert same_answer(_answer(bounded.plan, config, move), _answer(unbounded.plan, config, move))
+    assert bounded.evictions > 0 and len(bounded) < len(unbounded)
+    assert unbounded.evictions == 0  # positive control: without the bound nothing is dropped

@@ -176,14 +176,26 @@ class _Candidate:
     branch: _Branch
 
 
+#: The memo is dropped whole (:meth:`CarryOracle.clear`) before a check once it holds this many
+#: relative situations: it grows by about 70 a check at 16 modules and, with its line parts and
+#: per-cell answers, by about 1.9 MB a check (15.8 GB after 8,188 checks, one 900 s ``arm_greedy``
+#: run on a 16-module reshape), so a long planning run would otherwise fill the memory. This many is
+#: about 4 GB, above what any 120 s plan of the benchmark reaches (about 1,400 checks).
+MAX_SITUATIONS = 150_000
+
+
 class CarryOracle:
     """:func:`~maniskill_recon.motion.handling.plan_handling` answered from memoised blocked-cell
     sets (see the module docstring). One instance may serve any number of configurations and
     tasks; :data:`ORACLE` is the shared one. ``detour=False``: straight swings only (plan_handling's
-    first pass), for comparisons.
+    first pass), for comparisons. ``max_situations``: the memo's bound (:data:`MAX_SITUATIONS`;
+    None: unbounded).
     """
 
-    def __init__(self, detour: bool = True) -> None:
+    def __init__(self, detour: bool = True, max_situations: int | None = MAX_SITUATIONS) -> None:
+        self.max_situations = max_situations
+        #: times the memo was dropped for reaching ``max_situations`` (see :data:`MAX_SITUATIONS`)
+        self.evictions = 0
         self._situations: dict[bytes, list] = {}
         # travel bounds of situations not computed yet (a lazy check leaves most of them so, and
         # a warm check would otherwise solve their IK again every time)
@@ -214,6 +226,9 @@ class CarryOracle:
         """plan_handling's candidates, least joint travel first (ties in its enumeration order:
         base, grasp face, roll, IK branch), each with the structure's cells in its base's
         canonical frame; generated lazily."""
+        if self.max_situations is not None and len(self._situations) >= self.max_situations:
+            self.clear()  # between checks: the answers do not depend on the memo, only their cost
+            self.evictions += 1
         i, start, grasps, M_s, M_t, bases = move_options(config, move, base_face)
         cells = np.array(config.cells, dtype=int)
         b_cells = cells[[p for p, _ in bases]]
@@ -366,7 +381,8 @@ class CarryOracle:
         return out
 
 
-#: The shared oracle: its memo grows with every relative situation seen (a few kB each).
+#: The shared oracle: its memo grows with every relative situation seen (about 29 kB each, with
+#: their line parts), up to :data:`MAX_SITUATIONS`.
 ORACLE = CarryOracle()
 
 

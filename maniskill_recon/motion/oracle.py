@@ -177,10 +177,11 @@ class _Candidate:
 
 
 #: The memo is dropped whole (:meth:`CarryOracle.clear`) before a check once it holds this many
-#: relative situations: it grows by about 70 a check at 16 modules and, with its line parts and
-#: per-cell answers, by about 1.9 MB a check (15.8 GB after 8,188 checks, one 900 s ``arm_greedy``
-#: run on a 16-module reshape), so a long planning run would otherwise fill the memory. This many is
-#: about 4 GB, above what any 120 s plan of the benchmark reaches (about 1,400 checks).
+#: relative situations: at 16 modules it grows by 45-70 situations a check, about 38 kB each with
+#: their line parts and per-cell answers (``arm_aware`` on reshape16-s0-0 for 120 s: 512 checks,
+#: 22,950 situations, 1.27 GB peak; one 900 s ``arm_greedy`` run there: 8,188 checks, 15.8 GB), so
+#: a long planning run would otherwise fill the memory. This many is about 6 GB, above what a 120 s
+#: plan of the benchmark reaches.
 MAX_SITUATIONS = 150_000
 
 
@@ -381,7 +382,7 @@ class CarryOracle:
         return out
 
 
-#: The shared oracle: its memo grows with every relative situation seen (about 29 kB each, with
+#: The shared oracle: its memo grows with every relative situation seen (about 38 kB each, with
 #: their line parts), up to :data:`MAX_SITUATIONS`.
 ORACLE = CarryOracle()
 

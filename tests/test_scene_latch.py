@@ -130,8 +130,12 @@ def test_a_scene_latch_state_replays_after_the_grasp(envs) -> None:
         got, *_ = env.step(actions[k])
         torch.testing.assert_close(got, expected, rtol=0, atol=1e-6)
     task = {key: v for key, v in state["task"].items() if key != "structure_latch"}
+    before = u.get_state()  # a step after the saved state: the arm has moved since
     with pytest.raises(ValueError, match="no structure_latch"):
         u.set_state_dict({**state, "task": task})
+    # refused before anything was restored: the bodies are where they were, not at the saved state
+    torch.testing.assert_close(u.get_state(), before, rtol=0, atol=0, equal_nan=True)
+    assert not torch.equal(before, flat)
 
 
 def test_bad_latch_options_are_refused() -> None:

@@ -40,6 +40,7 @@ import numpy as np
 import sapien
 import torch
 from mani_skill.utils.structs import Pose
+from mani_skill.utils.structs.drive import Drive
 
 from maniskill_recon.sim.fast_reads import pose_of
 
@@ -266,8 +267,6 @@ class HandlingLatch:
         same point for every grasp face and roll), its frame on the module at the centre, so the
         spring acts between coincident points; the structure's: the world frame to the module's
         centre (the structure is world-fixed). Their targets are set when they are switched on."""
-        from mani_skill.utils.structs.drive import Drive
-
         centre = self._scene_setup.module_in_foot[0][:3, 3]
         self._foot_anchor = sapien.Pose(np.asarray(centre, dtype=float))
         foot = [link.entity for link in self.agent.foot_b._objs]

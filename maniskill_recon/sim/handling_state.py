@@ -91,6 +91,8 @@ class LatchState:
                     f"the state carries module index {int(get['carried_index'][0, 0])}, this scene "
                     f"{self.carried_index}: reset to the state's episode first"
                 )
+            if self.latch_mode == "scene" and "structure_latch" not in get:
+                raise ValueError("the state has no structure_latch: it was not saved with latch='scene'")
             if latched:
                 self.carried._bodies[0].kinematic = False
             return
@@ -102,8 +104,6 @@ class LatchState:
         self._dock_ang_err[idx] = get["dock_angle_error"][:, 0]
         self._latch_pose[idx] = get["latch"]
         if self.latch_mode == "scene":
-            if "structure_latch" not in get:
-                raise ValueError("the state has no structure_latch: it was not saved with latch='scene'")
             self._structure_target[idx] = get["structure_latch"]
             pairs = list(zip(idx.tolist(), grasped.tolist(), strict=True))
             for held in (True, False):

@@ -85,3 +85,36 @@ def test_the_policy_trained_on_random_targets_plans_an_unseen_target_for_the_arm
     assert res.plan is not None and check_plan(task, res.plan).ok
     assert count_executable(task, res.plan)["executable"] == len(res.plan.moves)
     assert len(res.plan.moves) <= 2 * task.lower_bound()
+
+
+def test_a_roll_out_stops_at_max_carries() -> None:
+    task = bundled_task("example-L4")
+    model = load_policy("il_a3c")
+    full = policy_arm_greedy(task, model, "il_a3c_arm", 60)
+    assert full.plan is not None
+    n = len(full.plan.moves)
+    same = policy_arm_greedy(task, model, "il_a3c_arm", 60, max_carries=n)
+    assert same.plan is not None and same.plan.moves == full.plan.moves
+    short = policy_arm_greedy(task, model, "il_a3c_arm", 60, max_carries=n - 1)
+    assert short.plan is None and short.info["stopped"] == "limit"
+    assert short.info["partial_plan"].moves == full.plan.moves[: n - 1]
+
+
+def test_a_later_incumbent_policy_needs_a_shorter_plan(monkeypatch: pytest.MonkeyPatch) -> None:
+    from maniskill_recon.model.task import Plan
+    from maniskill_recon.planners import arm_plan, policy_arm
+    from maniskill_recon.planners.base import PlanResult
+
+    task = bundled_task("default16")
+    caps: list[int | None] = []
+
+    def fake(task, model, name, time_limit, max_carries=None):  # noqa: ANN001, ANN202
+        caps.append(max_carries)
+        moves = [] if name == "il_a3c_arm" else [None] * 20
+        return PlanResult(name, Plan(task.name, moves), 15, False, 0.0, 0, {})
+
+    monkeypatch.setattr(policy_arm, "policy_arm_greedy", fake)
+    monkeypatch.setattr(arm_plan.policy, "load_policy", lambda name: None)
+    got = arm_plan._incumbent(task, 10.0)
+    assert caps == [None, 19]  # the second roll-out: at most one carry fewer than the first plan
+    assert got is not None and got[1] == "il_a3c"

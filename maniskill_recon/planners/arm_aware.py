@@ -146,6 +146,26 @@ def _locks_in(problem: SearchProblem, s: State, step: Step) -> bool:
     return any(child.cells[j] in after and s.cells[j] not in before for j in misplaced)
 
 
+def _may_improve(problem: SearchProblem, child: State, seen: set, feas: _Feasibility) -> bool:
+    """Whether one of the LB-improving moves that :func:`_first_ok`'s lookahead may check in
+    ``child`` (the :data:`LOOKAHEAD` shortest carries, ties included) is executable from some base:
+    a move executable from the base a carry leaves is executable from some base, so when none is,
+    the lookahead fails whatever that base, and the carry before it need not be checked (a "yes"
+    costs several times a "no": asked first, the carry itself was executable and then led nowhere in
+    most relay moves of random 16-module reshapes)."""
+    cands = [
+        st
+        for st in problem.steps(problem.expand(child), -1)
+        if problem.apply(child, st).key not in seen and not _locks_in(problem, child, st)
+    ]
+    if not cands:
+        return False
+    dist = {st: _dist(child.cells[st[0]], st[1]) for st in cands}
+    cut = sorted(dist.values())[min(LOOKAHEAD, len(cands)) - 1]
+    near = sorted((st for st in cands if dist[st] <= cut), key=lambda st: dist[st])
+    return any(feas(problem, child, st, None, None)[0] for st in near)
+
+
 def _first_ok(
     problem: SearchProblem,
     s: State,
@@ -171,11 +191,14 @@ def _first_ok(
     for st in _ordered(problem, s, cands, delta, base_cell, wide)[:cap]:
         if deadline.expired():
             return None
+        child = problem.apply(s, st)
+        follow = lookahead and not problem.is_goal(child)
+        if follow and not _may_improve(problem, child, seen | {child.key}, feas):
+            continue
         ok, _reason, det, _move = feas(problem, s, st, base, smap)
         if not ok:
             continue
-        child = problem.apply(s, st)
-        if not lookahead or problem.is_goal(child):
+        if not follow:
             return st, det
         if _first_ok(
             problem, child, det["base_node"], seen | {child.key}, feas, deadline, -1, LOOKAHEAD, False

@@ -109,14 +109,17 @@ def arm_aware(
 def _incumbent(task: Task, time_limit: float) -> tuple[Plan, str] | None:
     """The shortest plan over executable moves of the :data:`INCUMBENT_POLICIES` (``time_limit`` each)
     and the policy that found it; None when none did (a policy whose checkpoint is not there is
-    skipped: the search does not need it). An optimal one (LB carries) ends the list early."""
+    skipped: the search does not need it). An optimal one (LB carries) ends the list early, and a
+    later policy's roll-out stops at one carry fewer than the best plan so far (only a shorter plan
+    would replace it: the same answer, without the roll-outs that cannot win)."""
     best: tuple[Plan, str] | None = None
     for name in INCUMBENT_POLICIES:
         try:
             model = policy.load_policy(name)
         except ReconError:
             continue
-        plan = policy_arm.policy_arm_greedy(task, model, f"{name}_arm", time_limit).plan
+        cap = None if best is None else len(best[0].moves) - 1
+        plan = policy_arm.policy_arm_greedy(task, model, f"{name}_arm", time_limit, max_carries=cap).plan
         if plan is not None and (best is None or len(plan.moves) < len(best[0].moves)):
             best = (plan, name)
             if len(plan.moves) == task.lower_bound():

@@ -38,11 +38,14 @@ def policy_arm_greedy(
     name: str,
     time_limit: float | None = None,
     orientations: str = "policy",
+    max_carries: int | None = None,
 ) -> PlanResult:
     """``model``'s greedy roll-out over executable moves (see the module doc); on failure
     ``info["partial_plan"]`` holds the moves made, and ``info["oracle_checks"]`` counts the calls.
     ``orientations``: ``"policy"`` (any orientation the policy ranks) or ``"mask"`` (only those of
-    the env's arm-aware mask, :meth:`ArmTracker.orientations`)."""
+    the env's arm-aware mask, :meth:`ArmTracker.orientations`). ``max_carries``: the roll-out
+    stops (``stopped="limit"``) when it has made this many carries without reaching the target
+    (at most 4N anyway): a caller holding a plan of ``k`` carries needs none longer than ``k - 1``."""
     if orientations not in ("policy", "mask"):
         raise ValueError(f"orientations must be 'policy' or 'mask', not {orientations!r}")
     deadline = Deadline(time_limit)
@@ -51,6 +54,7 @@ def policy_arm_greedy(
     seen = {(config, arm.base)}
     lb = task.lower_bound()
     checks = 0
+    limit = 4 * len(task.initial) if max_carries is None else min(max_carries, 4 * len(task.initial))
 
     def result(plan: Plan | None, **info: object) -> PlanResult:
         optimal = plan is not None and len(plan.moves) == lb
@@ -59,7 +63,7 @@ def policy_arm_greedy(
 
     with torch.no_grad():
         while not task.target.is_reached(config):
-            if len(moves) >= 4 * len(config) or deadline.expired():
+            if len(moves) >= limit or deadline.expired():
                 return result(None, stopped="limit")
             logits = model.policy_logits(_obs(task, config))[0]
             order = torch.argsort(logits, descending=True)

@@ -207,18 +207,31 @@ def _relay(
     orients: list[int],
     check: RelayChecker,
 ) -> list[Carry] | None:
-    """Module ``i`` to ``(x, ox)``, then into ``cell`` (one of ``orients``), both executable."""
+    """Module ``i`` to ``(x, ox)``, then into ``cell`` (one of ``orients``, in their order up to
+    the first that is illegal), both executable.
+
+    The second carry is first asked for from any base: a carry executable from the base the first
+    one leaves is executable from some base, so a second carry that no base serves rules the relay
+    out before its first carry is checked. This changes no answer, only the cost: on random
+    16-module reshapes the first carry was executable in 193 of 346 relays tried and the second
+    then in 4 (a first "yes" costs about 0.23 s, a "no from anywhere" 0.05 s)."""
     first = _legal_move(config, i, x, ox)
     if first is None:
+        return None
+    mid_config = config.apply(first)
+    seconds = []
+    for o in orients:
+        second = _legal_move(mid_config, i, cell, o)
+        if second is None:
+            break
+        seconds.append(second)
+    seconds = [m for m in seconds if check(mid_config, m, None)[0]]
+    if not seconds:
         return None
     ok, det = check(config, first, base)
     if not ok:
         return None
-    mid_config = config.apply(first)
-    for o in orients:
-        second = _legal_move(mid_config, i, cell, o)
-        if second is None:
-            return None
+    for second in seconds:
         ok2, det2 = check(mid_config, second, det["base_node"])
         if ok2:
             return [Carry(first, det), Carry(second, det2)]

@@ -104,3 +104,20 @@ def test_a_relay_move_whose_lookahead_cannot_succeed_is_not_checked(monkeypatch:
     monkeypatch.setattr(arm_aware, "_may_improve", lambda *a: True)  # positive control
     assert _first_ok(problem, s, None, {s.key}, feas, Deadline(30.0), 0, 8, True) is not None
     assert feas.calls and feas.calls[0][0] == s.key
+
+
+def test_the_greedy_stops_once_its_plan_cannot_get_below_the_bound(monkeypatch: pytest.MonkeyPatch) -> None:
+    from maniskill_recon.planners.arm_aware import arm_greedy
+    from maniskill_recon.planners.base import PlanResult
+
+    task = bundled_task("example-L4")
+    # no lattice plan to repair: the greedy search makes every carry, so the bound applies to each
+    monkeypatch.setattr(arm_aware, "best", lambda task, **kw: PlanResult("best", None, 0, False, 0.0, 0, {}))
+    free = arm_greedy(task, time_limit=60.0)
+    assert free.plan is not None and free.info["repaired_carries"] == 0
+    n = len(free.plan.moves)
+    above = arm_greedy(task, time_limit=60.0, bound=n + 1)
+    assert above.plan is not None and above.plan.moves == free.plan.moves
+    at = arm_greedy(task, time_limit=60.0, bound=n)
+    assert at.plan is None and at.info["stopped"] == "bound"
+    assert at.info["partial_moves"] + at.info["unsatisfied"] >= n

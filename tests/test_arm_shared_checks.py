@@ -35,7 +35,7 @@ def test_above_six_modules_the_greedy_repair_answers_first(monkeypatch: pytest.M
     runs: list[float | None] = []
     plan = Plan(task.name, [])  # the planner passes the greedy's plan on as it is
 
-    def fake_greedy(task, time_limit=None, seed=0):  # noqa: ANN001, ANN202
+    def fake_greedy(task, time_limit=None, seed=0, bound=None):  # noqa: ANN001, ANN202
         runs.append(time_limit)
         return PlanResult("arm_greedy", plan, 0, False, 0.0, 1, {"carries": 3})
 
@@ -54,7 +54,7 @@ def test_above_six_modules_the_search_gets_the_rest_when_the_greedy_fails(monkey
     task = bundled_task("default16")
     left: list[float] = []
 
-    def fake_greedy(task, time_limit=None, seed=0):  # noqa: ANN001, ANN202
+    def fake_greedy(task, time_limit=None, seed=0, bound=None):  # noqa: ANN001, ANN202
         return PlanResult("arm_greedy", None, 0, False, 0.0, 1, {"stopped": "no executable candidate move"})
 
     def search(self, deadline, bound=None):  # noqa: ANN001, ANN202
@@ -107,7 +107,7 @@ def test_the_incumbent_is_the_shortest_policy_plan_and_an_optimal_one_stops_the_
             raise ReconError(f"no released checkpoint {name}")
         return name
 
-    def fake_greedy(task, model, name, time_limit):  # noqa: ANN001, ANN202
+    def fake_greedy(task, model, name, time_limit, max_carries=None):  # noqa: ANN001, ANN202
         asked.append(model)
         n = lengths[model]
         plan = None if n < 0 else Plan(task.name, [None] * n)  # type: ignore[list-item]
@@ -126,3 +126,26 @@ def test_the_incumbent_is_the_shortest_policy_plan_and_an_optimal_one_stops_the_
     asked.clear()
     lengths.update(goal=None, own=-1)  # no checkpoint, and no plan
     assert arm_plan._incumbent(task, 1.0) is None and asked == ["own"]
+
+
+def test_with_an_incumbent_the_greedy_stops_at_its_bound_and_the_incumbent_answers(
+    monkeypatch: pytest.MonkeyPatch,
+):
+    task = bundled_task("default16")
+    incumbent = Plan(task.name, [None] * 20)  # type: ignore[list-item]
+    bounds: list[int | None] = []
+
+    def fake_greedy(task, time_limit=None, seed=0, bound=None):  # noqa: ANN001, ANN202
+        bounds.append(bound)
+        return PlanResult("arm_greedy", None, 15, False, 0.0, 1, {"stopped": "bound"})
+
+    def no_search(self, deadline, bound=None):  # noqa: ANN001, ANN202
+        raise AssertionError("the search ran although no plan below the bound can come of it")
+
+    monkeypatch.setattr(arm_plan, "arm_greedy", fake_greedy)
+    monkeypatch.setattr(arm_search.ArmSearch, "run", no_search)
+    monkeypatch.setattr(arm_plan, "_incumbent", lambda task, limit: (incumbent, "il_a3c"))
+    res = arm_plan.arm_aware(task, time_limit=100.0)
+    assert bounds == [21]  # ties go to the search: plans of at most 20 carries are searched for
+    assert res.plan is incumbent and res.info["method"] == "policy"
+    assert res.info["search_stopped_at_bound"] is True and "reason" not in res.info

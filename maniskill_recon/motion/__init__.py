@@ -1,6 +1,7 @@
 """Motion planning of the walking arm: the surface map with A* (where to step) and trajectories
 (how to move the joints), after section IV.B of the paper."""
 
+from .quintic import JointTrajectory, joint_trajectory, quintic, quintic_eval
 from .self_collision import self_clearance, self_collides
 from .surface_map import (
     SurfaceMap,
@@ -10,15 +11,7 @@ from .surface_map import (
     joint_positions,
     max_step_manhattan,
 )
-from .trajectory import (
-    HandlingPath,
-    JointTrajectory,
-    cartesian_line,
-    handling_path,
-    joint_trajectory,
-    quintic,
-    quintic_eval,
-)
+from .trajectory import HandlingPath, cartesian_line, handling_path
 
 __all__ = [
     "HandlingPath",

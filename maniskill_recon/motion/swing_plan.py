@@ -27,13 +27,13 @@ from typing import Any
 import numpy as np
 
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk
-from maniskill_recon.motion import quintic, quintic_eval
 from maniskill_recon.motion.collision import swept_samples
 from maniskill_recon.motion.handling import ARM_REACH_M, PLATE_CORNERS, L, dense_line
 from maniskill_recon.motion.joint_planner import edge_free, rrt_connect
+from maniskill_recon.motion.quintic import quintic, quintic_eval, sample_times
 from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M
 from maniskill_recon.motion.timing import velocity_time
-from maniskill_recon.motion.trajectory import _sample_times, translated
+from maniskill_recon.motion.trajectory import translated
 from maniskill_recon.motion.walk_escape import escape_vias
 from maniskill_recon.motion.walk_model import SWING_CLEARANCE_M, ArmModel
 
@@ -75,7 +75,7 @@ class Swing:
         for kind, data, T in self.parts:
             if T <= 0.0:
                 continue
-            t = _sample_times(T, dt)[1:]
+            t = sample_times(T, dt)[1:]
             if kind == "quintic":
                 q, qd, _ = quintic_eval(quintic(data[0], data[1], T), t)
             else:

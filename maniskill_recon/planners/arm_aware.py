@@ -267,8 +267,15 @@ def _pick(
 
 
 @register("arm_greedy")
-def arm_greedy(task: Task, time_limit: float | None = None, seed: int = 0) -> PlanResult:
-    """Repair of the ``best`` plan with executable carries, then greedy search (default budget 120 s)."""
+def arm_greedy(
+    task: Task, time_limit: float | None = None, seed: int = 0, bound: int | None = None
+) -> PlanResult:
+    """Repair of the ``best`` plan with executable carries, then greedy search (default budget 120 s).
+
+    ``bound``: the carries of a plan the caller holds. The search stops (``stopped="bound"``, no
+    plan) once its carries so far plus the modules still unsatisfied reach it: each of those needs
+    a carry, so the plan it is building would have at least ``bound`` carries (it steps back only at
+    dead ends, which it would have to reach first)."""
     deadline = Deadline(DEFAULT_TIME_LIMIT_S if time_limit is None else time_limit)
     lb = task.lower_bound()
     ref = best(task, time_limit=FAST_SHARE * (deadline.remaining() or 0.0), seed=seed)
@@ -299,6 +306,9 @@ def arm_greedy(task: Task, time_limit: float | None = None, seed: int = 0) -> Pl
     while not problem.is_goal(s):
         if deadline.expired():
             stopped = "time limit"
+            break
+        if bound is not None and len(done) + s.unsatisfied >= bound:
+            stopped = "bound"
             break
         expanded += 1
         picked = _pick(problem, s, base, seen, feas, check, deadline)

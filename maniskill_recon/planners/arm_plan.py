@@ -20,8 +20,11 @@ One budget (``--time-limit``, default 120 s), in this order:
 3. **Above** :data:`EXACT_MODULES` **modules** the greedy repair of a lattice plan (:mod:`.arm_aware`,
    ``arm_greedy``) goes first, with all but :data:`LARGE_SEARCH_SHARE` of the budget (at 16 modules
    the search expanded 9-17 states in 18 s and answered no bundled or benchmark task), then the
-   weighted search gets what it leaves.
-4. When no search found a plan, the greedy repair gets the rest of the budget (small tasks).
+   weighted search gets what it leaves. With an incumbent the greedy repair stops as soon as its
+   carries so far plus the modules still unsatisfied exceed the incumbent's carries (its plan could
+   not be shorter; ``info["search_stopped_at_bound"]``), and the incumbent is the answer.
+4. When no search found a plan, the greedy repair gets the rest of the budget (small tasks), with
+   the same bound.
 
 The answer is the plan with the fewest carries, the search's on a tie with the incumbent (it counts
 its walks and may prove optimality). Since a policy's plan may lie outside the move model, an
@@ -96,6 +99,8 @@ def arm_aware(
     if incumbent is None or (res.plan is not None and len(res.plan.moves) <= len(incumbent.moves)):
         return res
     info = {**res.info, "method": "policy", "carries": len(incumbent.moves), "walking_steps": None}
+    if res.info.get("stopped") == "bound":
+        info["search_stopped_at_bound"] = True
     for key in ("reason", "exhausted", "partial_plan", "partial_moves", "unsatisfied", "stopped"):
         info.pop(key, None)
     if res.info.get("exhausted"):
@@ -187,8 +192,9 @@ def _search(
     greedy = None
     if len(task.initial) > EXACT_MODULES:
         search = ArmSearch(task, weight, max_states)
-        greedy = arm_greedy(task, time_limit=(1.0 - LARGE_SEARCH_SHARE) * budget, seed=seed)
-        if greedy.plan is not None:
+        greedy = arm_greedy(task, time_limit=(1.0 - LARGE_SEARCH_SHARE) * budget, seed=seed, bound=bound)
+        if greedy.plan is not None or greedy.info.get("stopped") == "bound":
+            # stopped at the bound: the caller's plan is at least as short as the greedy's would be
             return _greedy_result(task, greedy, {}, lb, deadline)
         goal, info = search.run(deadline, bound)
         info.update(_counts(search, info))
@@ -210,7 +216,7 @@ def _search(
                 )
             return PlanResult("arm_aware", None, lb, False, deadline.elapsed(), info["expanded"], info)
         if greedy is None:
-            greedy = arm_greedy(task, time_limit=deadline.remaining(), seed=seed)
+            greedy = arm_greedy(task, time_limit=deadline.remaining(), seed=seed, bound=bound)
         return _greedy_result(task, greedy, info, lb, deadline)
     nodes = _path(goal)
     plan = search.problem.to_plan([n.step for n in nodes])

@@ -47,13 +47,8 @@ from maniskill_recon.kinematics import fk, ik
 from maniskill_recon.model import Move, Task
 from maniskill_recon.motion.handling import HandlingSetup, L, pose_matrix
 from maniskill_recon.motion.oracle import ORACLE
-from maniskill_recon.motion.trajectory import (
-    _sample_times,
-    follow_frame,
-    interpolate_pose,
-    quintic,
-    quintic_eval,
-)
+from maniskill_recon.motion.quintic import quintic, quintic_eval, sample_times
+from maniskill_recon.motion.trajectory import follow_frame, interpolate_pose
 from maniskill_recon.perception import (
     CV_IN_SAPIEN,
     DepthNoise,
@@ -205,7 +200,7 @@ def reach(T: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
 def line_targets(q0: np.ndarray, T1: np.ndarray, duration: float, dt: float) -> np.ndarray:
     """``pd_joint_pos_vel`` rows ``(N, 10)`` moving foot_b on the straight line from ``fk(q0)`` to
     ``T1`` (geodesic in rotation) with a quintic time scaling: at rest at both ends."""
-    t = _sample_times(duration, dt)
+    t = sample_times(duration, dt)
     s = quintic_eval(quintic(0.0, 1.0, duration), t)[0]
     T0 = fk(q0)
     q = np.empty((len(t), 5))

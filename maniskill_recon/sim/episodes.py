@@ -22,8 +22,8 @@ from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk
 from maniskill_recon.kinematics.constants import JOINT_VELOCITY_RAD_S
 from maniskill_recon.model import Configuration, Task
 from maniskill_recon.motion.handling import DOCK_WINDOW_M, PLATE_CORNERS, HandlingSetup, L, pose_matrix
+from maniskill_recon.motion.quintic import quintic, quintic_eval, sample_times
 from maniskill_recon.motion.swing_plan import Swing, WalkError
-from maniskill_recon.motion.trajectory import _sample_times, quintic, quintic_eval
 from maniskill_recon.motion.walking import ArmState, Run
 from maniskill_recon.render.recorder import Recorder
 from maniskill_recon.sim.bus import BusTracker
@@ -86,7 +86,7 @@ def connected(q0: np.ndarray, targets: np.ndarray, dt: float) -> np.ndarray:
     if np.abs(q0 - first).max() <= 1e-9:
         return targets
     T = max(CONNECT_MIN_S, 1.2 * 1.875 * float(np.max(np.abs(first - q0) / np.asarray(JOINT_VELOCITY_RAD_S))))
-    q, qd, _ = quintic_eval(quintic(q0, first, T), _sample_times(T, dt)[1:])
+    q, qd, _ = quintic_eval(quintic(q0, first, T), sample_times(T, dt)[1:])
     return np.vstack([np.hstack([q, qd]), targets])
 
 

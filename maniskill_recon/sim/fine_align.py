@@ -38,7 +38,8 @@ import numpy as np
 
 from maniskill_recon import contacts
 from maniskill_recon.kinematics import fk
-from maniskill_recon.motion.trajectory import _sample_times, follow_frame, quintic, quintic_eval
+from maniskill_recon.motion.quintic import quintic, quintic_eval, sample_times
+from maniskill_recon.motion.trajectory import follow_frame
 
 #: Duration (s) of one correction move: short, so that the module crosses into the tolerance
 #: still moving (the env docks a module at rest within tolerance: a slow approach would dock it
@@ -82,7 +83,7 @@ def correction_targets(
     q = np.asarray(q, dtype=float)
     want = np.linalg.inv(base_pose) @ goal @ np.linalg.inv(in_foot)  # foot_b in foot_a's frame
     q_star = follow_frame(q[None], want @ np.linalg.inv(fk(q)), iterations=FIT_ITERATIONS)[0]
-    qs, qd, _ = quintic_eval(quintic(q, q_star, ALIGN_S), _sample_times(ALIGN_S, dt)[1:])
+    qs, qd, _ = quintic_eval(quintic(q, q_star, ALIGN_S), sample_times(ALIGN_S, dt)[1:])
     hold = np.tile(np.concatenate([q_star, np.zeros(5)]), (HOLD_STEPS, 1))
     return np.vstack([np.hstack([qs, qd]), hold])
 

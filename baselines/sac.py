@@ -55,6 +55,7 @@ from maniskill_recon.envs.action_layout import FACES
 from maniskill_recon.model.files import write_bytes_atomic
 from maniskill_recon.model.orientation import NUM_ORIENTATIONS
 from maniskill_recon.policies.checkpoint import load_checkpoint, save_checkpoint
+from maniskill_recon.policies.curriculum import TrainingDistribution, evaluation_source
 from maniskill_recon.policies.expert import ObsBatch
 from maniskill_recon.policies.network import NetConfig, PolicyOutput, SequencePolicy, split_actions
 from maniskill_recon.policies.replay import ReplayBuffer
@@ -109,6 +110,9 @@ class Args(RLArgs):
     """gradient clipping of actor and critics"""
     save_buffer: bool = False
     """also checkpoint the replay buffer (up to ~0.5 GB at 4.8e5 transitions of 16 modules)"""
+    steps_per_turn: int = 32
+    """with --targets random: batched env steps on one module count before the next one's turn
+    (each module count has its own env and its own replay buffer, ``buffer_size`` shared evenly)"""
     log_interval: int = 1_000
     """write training scalars every this many env steps"""
 
@@ -318,15 +322,32 @@ def updates_per_transition(args: Args) -> float:
     return args.utd if args.utd > 0 else args.gradient_steps / args.num_envs
 
 
+@dataclass
+class Lane:
+    """One module count's env, the observation to go on from, its replay buffer and episode stats:
+    an update samples one buffer, so every batch holds one module count."""
+
+    env: Any
+    obs: ObsBatch
+    rb: ReplayBuffer
+    tracker: EpisodeTracker
+
+    def buffer_path(self, run_dir: Path, single: bool) -> Path:
+        return run_dir / ("replay.safetensors" if single else f"replay_n{self.rb.n}.safetensors")
+
+
 def main(args: Args) -> dict[str, Any]:
     set_torch_threads(args.torch_threads)
     seed_everything(args.seed)
     run_dir = Path(args.run_dir or Path("runs") / args.exp_name)
-    source = make_source(args.task, args.scramble_min, args.scramble_max)
-    if args.targets != "task":
-        raise SystemExit(
-            "sac.py trains on one target only (--targets task): its replay buffer holds one size"
-        )
+    if args.targets not in ("task", "random"):
+        raise SystemExit(f"--targets must be 'task' or 'random' (got {args.targets!r})")
+    if args.steps_per_turn < 1:
+        raise SystemExit(f"--steps-per-turn must be at least 1 (got {args.steps_per_turn})")
+    single = args.targets == "task"
+    source = (
+        make_source(args.task, args.scramble_min, args.scramble_max) if single else evaluation_source(args)
+    )
     base_record = read_record(args.init)
     if args.resume:
         actor = load_checkpoint(run_dir / "policy.safetensors")[0].train()
@@ -337,15 +358,24 @@ def main(args: Args) -> dict[str, Any]:
     rates = {"actor_lr": args.actor_lr, "critic_lr": args.critic_lr, "alpha_lr": args.alpha_lr}
     step = sac.load(run_dir) if args.resume else 0
     start_step = step
-    rb = ReplayBuffer(args.buffer_size, source.num_modules)
-    if args.resume and (run_dir / "replay.safetensors").exists():
-        rb.load(run_dir / "replay.safetensors")
     # a resumed run draws fresh episodes and samples (seeded by the step), still deterministic
     run_seed = args.seed + step
-    env = make_env(source, args.num_envs, run_seed, args.max_episode_steps)
-    obs, _ = env.reset(seed=run_seed)
+    dist = None
+    if single:
+        rb = ReplayBuffer(args.buffer_size, source.num_modules)
+        env = make_env(source, args.num_envs, run_seed, args.max_episode_steps)
+        lanes = [Lane(env, env.reset(seed=run_seed)[0], rb, EpisodeTracker(args.num_envs))]
+    else:  # one env per module count (TrainingDistribution: random targets, refreshed, curriculum)
+        dist = TrainingDistribution(args, args.num_envs, run_seed, args.max_episode_steps)
+        capacity = max(args.batch_size, args.buffer_size // len(dist.sizes))
+        lanes = [
+            Lane(st.env, st.obs, ReplayBuffer(capacity, n), EpisodeTracker(args.num_envs))
+            for n, st in zip(dist.sizes, dist.streams, strict=True)
+        ]
+    for lane in lanes if args.resume else []:
+        if lane.buffer_path(run_dir, single).exists():
+            lane.rb.load(lane.buffer_path(run_dir, single))
     gen = torch.Generator().manual_seed(run_seed)
-    tracker = EpisodeTracker(args.num_envs)
 
     writer = tensorboard_writer(args, run_dir)
     from tqdm import tqdm
@@ -360,8 +390,8 @@ def main(args: Args) -> dict[str, Any]:
         if writer:
             for k, v in result.items():
                 writer.add_scalar(f"eval/{k}", v, step)
-        if args.save_buffer:
-            rb.save(run_dir / "replay.safetensors")
+        for lane in lanes if args.save_buffer else []:
+            lane.rb.save(lane.buffer_path(run_dir, single))
         record = [*base_record, stage("sac", args, step, rates, args.init, utd=updates_per_transition(args))]
         extra = {"algo": "sac", "task": args.task, "eval": result, "alpha": sac.alpha, "training": record}
         sac.save(run_dir, step, extra)
@@ -375,24 +405,33 @@ def main(args: Args) -> dict[str, Any]:
     stats: dict[str, float] = {}
     next_eval = (step // args.eval_interval + 1) * args.eval_interval
     next_log = (step // args.log_interval + 1) * args.log_interval
+    lane, stream, turn_left = lanes[0], None, 0
     while step < args.total_steps:
-        actions = sac.actor.act(obs, False, gen)
-        next_obs, reward, terminated, truncated, info = env.step(actions)
+        if dist is not None and turn_left == 0:  # the next module count's turn
+            k = dist.turn % len(dist.streams)
+            stream = dist.next(step / args.total_steps)
+            lane, turn_left = lanes[k], args.steps_per_turn
+            if stream.env is not lane.env:  # new targets (a refresh): the buffer keeps its transitions
+                lane.env, lane.obs = stream.env, stream.obs
+        actions = sac.actor.act(lane.obs, False, gen)
+        next_obs, reward, terminated, truncated, info = lane.env.step(actions)
         done = terminated | truncated
-        rb.add(obs, actions, reward, real_next_obs(env, next_obs, done, info), terminated)
-        tracker.update(reward, done, terminated)
-        obs = next_obs
+        lane.rb.add(lane.obs, actions, reward, real_next_obs(lane.env, next_obs, done, info), terminated)
+        lane.tracker.update(reward, done, terminated)
+        lane.obs = next_obs
+        if stream is not None:
+            stream.obs, turn_left = next_obs, turn_left - 1
         step += args.num_envs
         pbar.update(args.num_envs)
-        if len(rb) >= max(args.learning_starts, args.batch_size):
+        if len(lane.rb) >= max(args.learning_starts, args.batch_size):
             credit += args.num_envs * updates_per_transition(args)
             while credit >= 1.0 - 1e-9:
-                stats = sac.update(rb.sample(args.batch_size, gen))
+                stats = sac.update(lane.rb.sample(args.batch_size, gen))
                 updates += 1
                 credit -= 1.0
         if step >= next_log:
             next_log = (step // args.log_interval + 1) * args.log_interval
-            episodes = tracker.pop()
+            episodes = [ep for ln in lanes for ep in ln.tracker.pop()]
             if writer:
                 sps = (step - start_step) / max(time.time() - t0, 1e-9)
                 for k, v in {**stats, "charts/SPS": sps}.items():

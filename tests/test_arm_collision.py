@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, MODULE_EDGE_M, fk, fk_batch, ik
 from maniskill_recon.kinematics.constants import HUB_LENGTH_M, LINK_RADIUS_M
 from maniskill_recon.motion import joint_positions, self_clearance, self_collides
+from maniskill_recon.motion.arm_geometry import pitch_axis
 from maniskill_recon.motion.joint_planner import edge_free, rrt_connect, shortcut
 from maniskill_recon.motion.self_collision import (
     FOOT_HUBS,
@@ -20,7 +21,6 @@ from maniskill_recon.motion.self_collision import (
     point_segment_distance,
     segment_distance,
 )
-from maniskill_recon.motion.surface_map import pitch_axis
 
 coords = st.floats(-2.0, 2.0, allow_nan=False)
 points = st.tuples(coords, coords, coords).map(np.array)

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from maniskill_recon.kinematics import MODULE_EDGE_M, fk_batch
+from maniskill_recon.motion.arm_geometry import chain_clearance, chain_segments, joint_positions
 from maniskill_recon.motion.collision import (
     box_box_distance,
     point_box_distance,
@@ -27,7 +28,6 @@ from maniskill_recon.motion.handling import (
     _carried_clear,
     plan_handling,
 )
-from maniskill_recon.motion.surface_map import chain_clearance, chain_segments, joint_positions
 
 L = MODULE_EDGE_M
 coords = st.floats(-1.5, 1.5, allow_nan=False)

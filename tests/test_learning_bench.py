@@ -114,7 +114,7 @@ def test_aggregate_pools_seeds_per_method_and_rows_have_exactly_the_columns() ->
 def test_the_job_graph_orders_sweeps_parents_and_seeds() -> None:
     jobs = learning.build_jobs(["bc+gail+a3c", "sac"], ["default16", "random"], [1, 2])
     names = {j.name: j for j in jobs}
-    assert "sac-random-s1" not in names and "sac-default16-s1-lr0" in names  # SAC: one target only
+    assert "sac-random-s1" in names and "sac-default16-s1-lr0" in names  # SAC on random targets too
     paper = names["bc_gail_a3c-random-s2"]
     deps = sorted(d.name for d in paper.deps)
     assert deps == ["bc_gail-random-s2"] + [f"bc_gail_a3c-random-s1-lr{g}" for g in range(3)]

@@ -13,14 +13,8 @@ from maniskill_recon.kinematics.constants import ARM_LENGTH_M
 from maniskill_recon.model import Configuration
 from maniskill_recon.model.generators import random_task
 from maniskill_recon.motion import surface_map, trajectory
-from maniskill_recon.motion.surface_map import (
-    CANONICAL_BASE,
-    SurfaceMap,
-    chain_collides,
-    chain_hit_cells,
-    face_frame,
-    face_frames,
-)
+from maniskill_recon.motion.arm_geometry import chain_collides, chain_hit_cells
+from maniskill_recon.motion.surface_map import CANONICAL_BASE, SurfaceMap, face_frame, face_frames
 from maniskill_recon.motion.trajectory import _lattice_line, cartesian_line, translated
 
 L = MODULE_EDGE_M

@@ -6,9 +6,10 @@ import numpy as np
 
 from maniskill_recon.bench.oracle import same_answer
 from maniskill_recon.model import Configuration, Move
+from maniskill_recon.motion.arm_geometry import chain_collides
 from maniskill_recon.motion.handling import L, _collides, _paths, dense_line, plan_handling, pose_matrix
 from maniskill_recon.motion.oracle import CANONICAL_BASE, CarryOracle, _Branch, _codes
-from maniskill_recon.motion.surface_map import chain_collides, face_frame
+from maniskill_recon.motion.surface_map import face_frame
 
 
 def _branches() -> list[_Branch]:

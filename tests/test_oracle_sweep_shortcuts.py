@@ -9,11 +9,12 @@ import numpy as np
 
 from maniskill_recon.bench.oracle import compare
 from maniskill_recon.model.orientation import ROTATION_MATRICES
+from maniskill_recon.motion.arm_geometry import PLANNING_CLEARANCE_M
 from maniskill_recon.motion.collision import cell_ranges
 from maniskill_recon.motion.handling import L
 from maniskill_recon.motion.path_tests import PROBE_MIN_POSTURES, _lines_part, _swing_part
 from maniskill_recon.motion.roll_paths import roll_paths
-from maniskill_recon.motion.surface_map import CANONICAL_BASE, PLANNING_CLEARANCE_M
+from maniskill_recon.motion.surface_map import CANONICAL_BASE
 from maniskill_recon.motion.sweeps import _codes, box_sweep
 from tests.test_oracle_fast import _situations
 

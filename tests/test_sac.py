@@ -204,5 +204,34 @@ def test_the_update_to_data_ratio_sets_the_number_of_updates(tmp_path: Path) -> 
     (stage,) = json.loads((tmp_path / "utd" / "policy.json").read_text())["extra"]["training"]
     assert (stage["algo"], stage["steps"], stage["utd"]) == ("sac", 256, 1 / 16)
     assert stage["rates"] == {"actor_lr": 1e-5, "critic_lr": 1e-3, "alpha_lr": 3e-4}
-    with pytest.raises(SystemExit, match="one target only"):
-        sac.main(sac_args(tmp_path / "random", targets="random", **kw))
+
+
+def test_on_random_targets_each_module_count_has_its_own_buffer_and_a_run_resumes(tmp_path: Path) -> None:
+    """Two module counts (4 and 6), 8 batched steps a turn: both buffers fill, each update samples one
+    of them (a batch of one module count), --save-buffer writes one file per count and a resumed run
+    reads them back."""
+    kw = dict(
+        targets="random", sizes="4,6", scramble_max=2, bank_size=4, num_envs=4, total_steps=192,
+        learning_starts=16, batch_size=8, eval_episodes=2, eval_interval=192, steps_per_turn=8,
+        buffer_size=400, save_buffer=True,
+    )  # fmt: skip
+    run = tmp_path / "random"
+    out = sac.main(sac_args(run, **kw))
+    assert out["updates"] > 0
+    sizes = {}
+    for n in (4, 6):
+        rb = ReplayBuffer(200, n)
+        rb.load(run / f"replay_n{n}.safetensors")
+        sizes[n] = len(rb)
+        assert rb.data["cells"].shape[1] == n
+    # 192 steps = 48 batched steps of 4 envs, 8 a turn: 3 turns each, 96 transitions per count
+    assert sizes == {4: 96, 6: 96}
+    (stage,) = json.loads((run / "policy.json").read_text())["extra"]["training"]
+    assert stage["algo"] == "sac" and stage["steps"] == 192
+    more = sac.main(sac_args(run, **{**kw, "total_steps": 256, "resume": True}))
+    assert (more["start_step"], more["step"]) == (192, 256)
+    rb = ReplayBuffer(200, 4)
+    rb.load(run / "replay_n4.safetensors")
+    assert len(rb) > 96  # resumed from the saved buffer and went on filling it
+    with pytest.raises(SystemExit, match="--steps-per-turn"):
+        sac.main(sac_args(tmp_path / "bad", **{**kw, "steps_per_turn": 0}))

@@ -9,17 +9,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch, ik, ik_batch
+from maniskill_recon.kinematics.constants import LINK_RADIUS_M
 from maniskill_recon.motion import trajectory
-from maniskill_recon.motion.collision import point_box_distance, segment_box_distance
-from maniskill_recon.motion.surface_map import (
+from maniskill_recon.motion.arm_geometry import (
     _FOOT_B_AXIS,
     FOOT_B_EXACT_M,
     FOOT_TILE_RADIUS_M,
     FOOT_TILES,
-    LINK_RADIUS_M,
-    L,
     foot_b_clearance,
 )
+from maniskill_recon.motion.collision import point_box_distance, segment_box_distance
+from maniskill_recon.motion.surface_map import L
 from maniskill_recon.motion.swing_plan import lift
 from maniskill_recon.motion.trajectory import (
     TIE_RAD,

@@ -9,8 +9,8 @@ import pytest
 
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, MODULE_EDGE_M, fk_batch, ik
 from maniskill_recon.motion import chain_clearance, chain_collides, face_frame, self_clearance
+from maniskill_recon.motion.arm_geometry import COLLISION_MARGIN_M, foot_b_clearance
 from maniskill_recon.motion.self_collision import SELF_GAP_M
-from maniskill_recon.motion.surface_map import COLLISION_MARGIN_M, foot_b_clearance
 from maniskill_recon.motion.swing_plan import make_swing
 from maniskill_recon.motion.walk_model import FOOT_B_MARGIN_M, FOOT_END_WINDOW_M, SWING_CLEARANCE_M, ArmModel
 

@@ -98,8 +98,6 @@ def build_jobs(methods: Sequence[str], targets: Sequence[str], seeds: Sequence[i
 
     for t in targets:
         for method in methods:
-            if t == "random" and "sac" in lm.stages(method):
-                continue  # SAC trains on one target only (its replay buffer holds one module count)
             for seed in seeds:
                 job = full_job(method, t, seed)
                 if method == lm.PAPER:  # skipped if the sweep chose Table I's rates anyway

@@ -11,8 +11,8 @@ grid index) is used for the full runs. ``bc`` is supervised (no Table I rate; it
 
 Training distributions (``--targets``): ``default16`` (the paper's set-up: scrambles of the default
 spacecraft's target, depths 1..16) and ``random`` (goal-conditioned: random targets of 8..24 modules
-with fresh type names, a depth curriculum over the first half of the budget). SAC trains on one target
-(its replay buffer holds one size), so it has no ``random`` rows.
+with fresh type names, a depth curriculum over the first half of the budget). On random targets SAC
+keeps one replay buffer per module count and samples each update from one of them.
 """
 
 from __future__ import annotations

@@ -22,6 +22,13 @@ from maniskill_recon.kinematics import LINK_LENGTHS_M, MODULE_EDGE_M, fk_batch, 
 from maniskill_recon.kinematics.constants import FOOT_PLATE_SIZE_M, LINK_RADIUS_M
 from maniskill_recon.model import Configuration, Move
 from maniskill_recon.model.orientation import DIRECTION_TUPLES, ROTATION_FACES, ROTATION_MATRICES
+from maniskill_recon.motion.arm_geometry import (
+    COLLISION_MARGIN_M,
+    PLANNING_CLEARANCE_M,
+    chain_collides,
+    chain_segments,
+    joint_positions,
+)
 from maniskill_recon.motion.collision import (
     box_box_distance,
     box_box_gap,
@@ -29,14 +36,7 @@ from maniskill_recon.motion.collision import (
     swept_samples,
 )
 from maniskill_recon.motion.self_collision import self_collides
-from maniskill_recon.motion.surface_map import (
-    COLLISION_MARGIN_M,
-    PLANNING_CLEARANCE_M,
-    chain_collides,
-    chain_segments,
-    face_frame,
-    joint_positions,
-)
+from maniskill_recon.motion.surface_map import face_frame
 from maniskill_recon.motion.timing import durations_of
 from maniskill_recon.motion.trajectory import HandlingPath, cartesian_line, handling_path, translated
 

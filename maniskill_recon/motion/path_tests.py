@@ -15,15 +15,15 @@ import numpy as np
 
 from maniskill_recon.kinematics import fk_batch
 from maniskill_recon.model.lattice import Cell
-from maniskill_recon.motion.handling import DOCK_WINDOW_M, _links_clear_of
-from maniskill_recon.motion.self_collision import self_collides
-from maniskill_recon.motion.surface_map import (
-    CANONICAL_BASE,
+from maniskill_recon.motion.arm_geometry import (
     COLLISION_MARGIN_M,
     PLANNING_CLEARANCE_M,
     chain_collides,
     chain_segments,
 )
+from maniskill_recon.motion.handling import DOCK_WINDOW_M, _links_clear_of
+from maniskill_recon.motion.self_collision import self_collides
+from maniskill_recon.motion.surface_map import CANONICAL_BASE
 from maniskill_recon.motion.sweeps import _Sweep, box_sweep, chain_sweep
 
 #: A part of at least this many postures is first tested at every PROBE_STRIDE-th one

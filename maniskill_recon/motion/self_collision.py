@@ -24,8 +24,8 @@ import numpy as np
 
 from maniskill_recon.kinematics import fk_batch
 from maniskill_recon.kinematics.constants import HUB_LENGTH_M, LINK_LENGTHS_M, LINK_RADIUS_M
+from maniskill_recon.motion.arm_geometry import FOOT_TILE_RADIUS_M, FOOT_TILES, joint_positions, pitch_axis
 from maniskill_recon.motion.collision import point_segment_distance, segment_distance
-from maniskill_recon.motion.surface_map import FOOT_TILE_RADIUS_M, FOOT_TILES, joint_positions, pitch_axis
 
 #: Extra clearance between two parts of the arm beyond their radii.
 SELF_GAP_M = 0.01

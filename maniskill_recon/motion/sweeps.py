@@ -22,6 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from maniskill_recon.model.lattice import Cell
+from maniskill_recon.motion.arm_geometry import COLLISION_MARGIN_M, chain_segments
 from maniskill_recon.motion.collision import (
     box_box_distance,
     cell_pairs,
@@ -30,10 +31,6 @@ from maniskill_recon.motion.collision import (
     segment_box_distance,
 )
 from maniskill_recon.motion.handling import DOCK_PENETRATION_M, L
-from maniskill_recon.motion.surface_map import (
-    COLLISION_MARGIN_M,
-    chain_segments,
-)
 
 _HALF = L / 2
 #: ``deep``'s thresholds, a micrometre inside the exact ones (rounding): a point this far inside
@@ -169,7 +166,7 @@ def chain_sweep(
 ) -> _Sweep:
     """The arm's checked segments at postures ``q`` (``(N, 5)``, rooted at ``P``) against each
     cube: a hit closer than ``margin`` (:func:`~maniskill_recon.motion.chain_collides`, per cube).
-    ``segments``: :func:`~maniskill_recon.motion.surface_map.chain_segments` of ``q`` when the
+    ``segments``: :func:`~maniskill_recon.motion.arm_geometry.chain_segments` of ``q`` when the
     caller has them."""
     a, b = chain_segments(np.atleast_2d(q)) if segments is None else segments
     per = a.shape[-2]

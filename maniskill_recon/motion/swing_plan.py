@@ -27,11 +27,11 @@ from typing import Any
 import numpy as np
 
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk
+from maniskill_recon.motion.arm_geometry import PLANNING_CLEARANCE_M
 from maniskill_recon.motion.collision import swept_samples
 from maniskill_recon.motion.handling import ARM_REACH_M, PLATE_CORNERS, L, dense_line
 from maniskill_recon.motion.joint_planner import edge_free, rrt_connect
 from maniskill_recon.motion.quintic import quintic, quintic_eval, sample_times
-from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M
 from maniskill_recon.motion.timing import velocity_time
 from maniskill_recon.motion.trajectory import translated
 from maniskill_recon.motion.walk_escape import escape_vias

@@ -18,7 +18,7 @@ import numpy as np
 
 from maniskill_recon.kinematics import fk_batch
 from maniskill_recon.kinematics.constants import JOINT_EFFORT_NM, JOINT_VELOCITY_RAD_S
-from maniskill_recon.motion.surface_map import joint_positions, pitch_axis
+from maniskill_recon.motion.arm_geometry import joint_positions, pitch_axis
 from maniskill_recon.motion.trajectory import HandlingPath
 
 #: Peak of a rest-to-rest quintic's acceleration, in units of travel / time^2.

@@ -31,10 +31,10 @@ from __future__ import annotations
 import numpy as np
 
 from maniskill_recon.kinematics import JOINT_LIMITS_RAD, fk, fk_batch
+from maniskill_recon.motion.arm_geometry import PLANNING_CLEARANCE_M
 from maniskill_recon.motion.collision import swept_samples
 from maniskill_recon.motion.handling import ARM_REACH_M, PLATE_CORNERS
 from maniskill_recon.motion.joint_planner import EDGE_STEP_RAD, rrt_connect
-from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M
 from maniskill_recon.motion.walk_model import ArmModel
 
 #: Fractions of the joint line from the start towards a target posture tried as escapes, shortest

@@ -15,15 +15,15 @@ import numpy as np
 
 from maniskill_recon.kinematics import fk, fk_batch
 from maniskill_recon.motion import chain_clearance
-from maniskill_recon.motion.handling import L
-from maniskill_recon.motion.joint_planner import Blocked
-from maniskill_recon.motion.self_collision import BOUND_SLACK_M, SELF_GAP_M, self_clearance, self_collides
-from maniskill_recon.motion.surface_map import (
+from maniskill_recon.motion.arm_geometry import (
     COLLISION_MARGIN_M,
     FOOT_CLEARANCE_M,
     PLANNING_CLEARANCE_M,
     foot_b_clearance,
 )
+from maniskill_recon.motion.handling import L
+from maniskill_recon.motion.joint_planner import Blocked
+from maniskill_recon.motion.self_collision import BOUND_SLACK_M, SELF_GAP_M, self_clearance, self_collides
 
 #: Clearance preferred beyond the collision model's margins (the PD loop lags ~2 cm at the tip):
 #: a tie-break among direct swings, and asked of RRT-Connect's paths away from their ends.

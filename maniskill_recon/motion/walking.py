@@ -25,9 +25,10 @@ import numpy as np
 from maniskill_recon.kinematics import fk, ik
 from maniskill_recon.model import Configuration
 from maniskill_recon.motion import chain_clearance, chain_collides, joint_positions
+from maniskill_recon.motion.arm_geometry import COLLISION_MARGIN_M
 from maniskill_recon.motion.handling import L, _inv
 from maniskill_recon.motion.self_collision import self_collides
-from maniskill_recon.motion.surface_map import COLLISION_MARGIN_M, SurfaceMap
+from maniskill_recon.motion.surface_map import SurfaceMap
 from maniskill_recon.motion.swing_plan import Swing, WalkError, plan_swing
 from maniskill_recon.motion.walk_model import FOOT_B_MARGIN_M, ArmModel
 

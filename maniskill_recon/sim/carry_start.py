@@ -11,9 +11,10 @@ import numpy as np
 
 from maniskill_recon.kinematics import fk, ik
 from maniskill_recon.model import Configuration, Move
+from maniskill_recon.motion.arm_geometry import chain_collides
 from maniskill_recon.motion.handling import HandlingSetup, L
 from maniskill_recon.motion.oracle import ORACLE
-from maniskill_recon.motion.surface_map import SurfaceMap, chain_collides
+from maniskill_recon.motion.surface_map import SurfaceMap
 from maniskill_recon.motion.swing_plan import Swing, WalkError, plan_swing
 from maniskill_recon.motion.walking import ArmState, Run, account
 from maniskill_recon.sim.execute_report import ANGLE_TOL_DEG, POS_TOL_M, angle_deg

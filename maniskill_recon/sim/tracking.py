@@ -16,9 +16,9 @@ import maniskill_recon.sim  # noqa: F401  (registers walker5 and the two task en
 from maniskill_recon import contacts
 from maniskill_recon.kinematics import fk_batch
 from maniskill_recon.model import Configuration
+from maniskill_recon.motion.arm_geometry import PLANNING_CLEARANCE_M
 from maniskill_recon.motion.collision import point_segment_distance
 from maniskill_recon.motion.handling import L
-from maniskill_recon.motion.surface_map import PLANNING_CLEARANCE_M
 from maniskill_recon.render.recorder import Recorder
 from maniskill_recon.sim.fast_reads import MatrixMemo, raw_pose_of
 

@@ -146,6 +146,13 @@ def _locks_in(problem: SearchProblem, s: State, step: Step) -> bool:
     return any(child.cells[j] in after and s.cells[j] not in before for j in misplaced)
 
 
+def _unseen_steps(problem: SearchProblem, s: State, delta: int, seen: set, locking: bool) -> list[Step]:
+    """The steps of class ``delta`` from ``s`` into states not in ``seen``; without ``locking``, only
+    those that lock no misplaced module in (:func:`_locks_in`)."""
+    cands = [st for st in problem.steps(problem.expand(s), delta) if problem.apply(s, st).key not in seen]
+    return cands if locking else [st for st in cands if not _locks_in(problem, s, st)]
+
+
 def _may_improve(problem: SearchProblem, child: State, seen: set, feas: _Feasibility) -> bool:
     """Whether one of the LB-improving moves that :func:`_first_ok`'s lookahead may check in
     ``child`` (the :data:`LOOKAHEAD` shortest carries, ties included) is executable from some base:
@@ -153,11 +160,7 @@ def _may_improve(problem: SearchProblem, child: State, seen: set, feas: _Feasibi
     the lookahead fails whatever that base, and the carry before it need not be checked (a "yes"
     costs several times a "no": asked first, the carry itself was executable and then led nowhere in
     most relay moves of random 16-module reshapes)."""
-    cands = [
-        st
-        for st in problem.steps(problem.expand(child), -1)
-        if problem.apply(child, st).key not in seen and not _locks_in(problem, child, st)
-    ]
+    cands = _unseen_steps(problem, child, -1, seen, locking=CHECKS_PER_CLASS[-1] < LOOKAHEAD)
     if not cands:
         return False
     dist = {st: _dist(child.cells[st[0]], st[1]) for st in cands}
@@ -185,9 +188,8 @@ def _first_ok(
         base, smap = None, None
     base_cell = None if base is None else s.cells[base // 6]
     wide = cap > CHECKS_PER_CLASS[delta]
-    cands = [st for st in problem.steps(problem.expand(s), delta) if problem.apply(s, st).key not in seen]
-    if not wide:  # the capped pass never locks a misplaced module in (the wide pass may, if it must)
-        cands = [st for st in cands if not _locks_in(problem, s, st)]
+    # the capped pass never locks a misplaced module in (the wide pass may, if it must)
+    cands = _unseen_steps(problem, s, delta, seen, locking=wide)
     for st in _ordered(problem, s, cands, delta, base_cell, wide)[:cap]:
         if deadline.expired():
             return None
